@@ -1,0 +1,171 @@
+"""WGS84 Earth model: radii, normal gravity, Earth and transport rate, coordinates.
+
+All angles in radians, lengths in metres. Position is geodetic ``lla = (lat, lon, h)``;
+velocity is NED in m/s. Functions broadcast over leading (time) dimensions.
+
+References
+----------
+.. [1] NIMA TR8350.2, *Department of Defense World Geodetic System 1984*, 3rd ed. (2000),
+       Tables 3.1-3.4 (defining and derived constants, Somigliana formula, eq. 4-1).
+.. [2] P. D. Groves, *Principles of GNSS, Inertial, and Multisensor Integrated Navigation
+       Systems*, 2nd ed. (2013), secs. 2.4.2, 2.4.7 and 5.4.
+"""
+
+import numpy as np
+
+A = 6378137.0
+"""Semi-major axis in m [1]_."""
+F = 1.0 / 298.257223563
+"""Flattening [1]_."""
+E2 = F * (2.0 - F)
+"""First eccentricity squared."""
+B = A * (1.0 - F)
+"""Semi-minor axis in m."""
+OMEGA_E = 7.292115e-5
+"""Earth rotation rate in rad/s [1]_."""
+GM = 3.986004418e14
+"""Earth's gravitational constant in m^3/s^2 [1]_."""
+GAMMA_E = 9.7803253359
+"""Normal gravity at the equator in m/s^2 [1]_."""
+GAMMA_P = 9.8321849378
+"""Normal gravity at the poles in m/s^2 [1]_."""
+K_SOMIGLIANA = (B * GAMMA_P) / (A * GAMMA_E) - 1.0
+"""Somigliana constant k [1]_."""
+M_RATIO = OMEGA_E**2 * A**2 * B / GM
+"""The ratio m = omega^2 a^2 b / GM of the free-air correction [1]_."""
+
+
+def radii(lat):
+    """Meridian and prime-vertical radii of curvature.
+
+    Parameters
+    ----------
+    lat : array_like
+        Geodetic latitude in rad.
+
+    Returns
+    -------
+    R_M, R_N : ndarray
+        Meridian radius a(1-e^2)/(1-e^2 sin^2 L)^1.5 and prime-vertical radius
+        a/sqrt(1-e^2 sin^2 L), in m [2]_ (eqs. 2.105-2.106).
+    """
+    s2 = np.sin(lat) ** 2
+    w = 1.0 - E2 * s2
+    R_N = A / np.sqrt(w)
+    R_M = A * (1.0 - E2) / w**1.5
+    return R_M, R_N
+
+
+def somigliana(lat, a=A, b=B, gamma_e=GAMMA_E, gamma_p=GAMMA_P):
+    """Normal gravity on the ellipsoid surface, Somigliana's closed formula [1]_ (eq. 4-1).
+
+    ``gamma = gamma_e (1 + k sin^2 L) / sqrt(1 - e^2 sin^2 L)``, ``k = b gamma_p/(a gamma_e) - 1``.
+    The defaults are WGS84; other ellipsoids (GRS80, for a known-answer test) by argument.
+    """
+    e2 = 1.0 - (b / a) ** 2
+    k = b * gamma_p / (a * gamma_e) - 1.0
+    s2 = np.sin(lat) ** 2
+    return gamma_e * (1.0 + k * s2) / np.sqrt(1.0 - e2 * s2)
+
+
+def gravity(lat, h):
+    """Normal gravity magnitude (positive down) at latitude and height.
+
+    Somigliana's closed formula on the ellipsoid with the second-order free-air height
+    correction of [1]_ (eqs. 4-1 and 4-3).
+
+    Parameters
+    ----------
+    lat, h : array_like
+        Geodetic latitude in rad, height above the ellipsoid in m.
+
+    Returns
+    -------
+    ndarray
+        Normal gravity in m/s^2 (the NED down component; the tiny north component of
+        normal gravity above the ellipsoid is neglected).
+    """
+    s2 = np.sin(lat) ** 2
+    return somigliana(lat) * (
+        1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 / A**2 * h**2
+    )
+
+
+def earth_rate_n(lat):
+    """Earth rotation rate resolved in NED, ``omega_ie_n`` (..., 3) in rad/s."""
+    lat = np.asarray(lat, dtype=float)
+    return OMEGA_E * np.stack([np.cos(lat), np.zeros_like(lat), -np.sin(lat)], axis=-1)
+
+
+def transport_rate_n(lla, vel_n):
+    """Transport rate ``omega_en_n`` (..., 3) in rad/s for position and NED velocity [2]_."""
+    lla = np.asarray(lla, dtype=float)
+    vel_n = np.asarray(vel_n, dtype=float)
+    lat, h = lla[..., 0], lla[..., 2]
+    R_M, R_N = radii(lat)
+    vn, ve = vel_n[..., 0], vel_n[..., 1]
+    return np.stack(
+        [ve / (R_N + h), -vn / (R_M + h), -ve * np.tan(lat) / (R_N + h)], axis=-1
+    )
+
+
+def lla_to_ecef(lla):
+    """Geodetic (lat, lon in rad, h in m) (..., 3) to ECEF (..., 3) in m."""
+    lla = np.asarray(lla, dtype=float)
+    lat, lon, h = lla[..., 0], lla[..., 1], lla[..., 2]
+    _, R_N = radii(lat)
+    cl = np.cos(lat)
+    return np.stack(
+        [
+            (R_N + h) * cl * np.cos(lon),
+            (R_N + h) * cl * np.sin(lon),
+            (R_N * (1.0 - E2) + h) * np.sin(lat),
+        ],
+        axis=-1,
+    )
+
+
+def ecef_to_lla(r_e):
+    """ECEF (..., 3) in m to geodetic (lat, lon in rad, h in m) (..., 3).
+
+    Iterates Bowring's latitude formula to convergence (better than 1e-12 rad within a
+    few iterations anywhere outside the Earth's core).
+    """
+    r_e = np.asarray(r_e, dtype=float)
+    x, y, z = r_e[..., 0], r_e[..., 1], r_e[..., 2]
+    p = np.hypot(x, y)
+    lon = np.arctan2(y, x)
+    lat = np.arctan2(z, p * (1.0 - E2))
+    for _ in range(6):
+        _, R_N = radii(lat)
+        h = np.where(
+            np.abs(np.cos(lat)) > 1e-9,
+            p / np.cos(lat) - R_N,
+            np.abs(z) - B,
+        )
+        lat = np.arctan2(z, p * (1.0 - E2 * R_N / (R_N + h)))
+    _, R_N = radii(lat)
+    h = np.where(np.abs(np.cos(lat)) > 1e-9, p / np.cos(lat) - R_N, np.abs(z) - B)
+    return np.stack([lat, lon, h], axis=-1)
+
+
+def ned_to_lla_matrix(lla):
+    """Diagonal of D^-1, mapping a small NED displacement in m to (dlat, dlon, dh).
+
+    ``D = diag(R_M + h, (R_N + h) cos L, -1)`` (EQUATIONS.md); returns ``1/diag(D)`` (..., 3).
+    """
+    lla = np.asarray(lla, dtype=float)
+    lat, h = lla[..., 0], lla[..., 2]
+    R_M, R_N = radii(lat)
+    return np.stack(
+        [1.0 / (R_M + h), 1.0 / ((R_N + h) * np.cos(lat)), -np.ones_like(lat)], axis=-1
+    )
+
+
+def lla_difference_ned(lla, lla_ref):
+    """Small NED displacement in m of ``lla`` from ``lla_ref`` (both (..., 3)).
+
+    First order in the difference (metre-level exact for kilometre separations is not
+    needed: insim uses it for estimation errors, which are metres at most).
+    """
+    return (np.asarray(lla) - np.asarray(lla_ref)) / ned_to_lla_matrix(lla_ref)

@@ -1,0 +1,239 @@
+"""WGS84 local-level (NED) strapdown mechanization on IMU increments.
+
+The navigation state is packed in one float array ``nav`` of length 10:
+``[lat, lon, h, v_N, v_E, v_D, q_w, q_x, q_y, q_z]`` (rad, m, m/s; ``q`` is ``q_bn``, scalar
+first). One step (:func:`step`) follows the two-sample algorithm of Shin (2001) and
+KF-GINS [1]_ [2]_:
+
+* velocity: ``dv_n = (I - [zeta x]/2) C_bn(k-1) (dv + dtheta x dv / 2 + sculling
+  + dtheta x (dtheta x dv) / 6)
+  + (g_n - (2 omega_ie_n + omega_en_n) x v_n) dt`` with ``zeta = omega_in_n dt`` and the
+  gravity/Coriolis term at the interval midpoint (extrapolated from the two previous epochs);
+* position: trapezoidal in (lat, lon, h) with midpoint radii of curvature;
+* attitude: ``q_bn(k) = q_n(k-1)n(k) q_bn(k-1) q_b(k)b(k-1)``, the body rotation vector
+  ``dtheta + dtheta_prev x dtheta / 12`` (coning), the frame rotation ``-omega_in_n dt`` at
+  the midpoint, normalised every step.
+
+References
+----------
+.. [1] E.-H. Shin, *Accuracy improvement of low cost INS/GPS for land applications*,
+       UCGE report 20156 (2001), sec. 2.2.
+.. [2] X. Niu et al., KF-GINS algorithm notes, GPS Solutions (2025).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from . import earth
+from .rotations import dcm_to_quat, quat_to_dcm
+
+
+@njit(cache=True)
+def gravity(lat, h):
+    """Normal gravity (scalar kernel of :func:`insim.earth.gravity`) in m/s^2."""
+    s2 = math.sin(lat) ** 2
+    g0 = earth.GAMMA_E * (1.0 + earth.K_SOMIGLIANA * s2) / math.sqrt(1.0 - earth.E2 * s2)
+    return g0 * (1.0 - 2.0 / earth.A * (1.0 + earth.F + earth.M_RATIO - 2.0 * earth.F * s2) * h
+                 + 3.0 / earth.A**2 * h * h)
+
+
+@njit(cache=True)
+def radii(lat):
+    """(R_M, R_N) in m (scalar kernel of :func:`insim.earth.radii`)."""
+    s = math.sin(lat)
+    w = 1.0 - earth.E2 * s * s
+    R_N = earth.A / math.sqrt(w)
+    return R_N * (1.0 - earth.E2) / w, R_N
+
+
+@njit(cache=True)
+def quat_mult(p, q):
+    """Hamilton product p q of scalar-first quaternions."""
+    return np.array([
+        p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
+        p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+        p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
+        p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
+    ])
+
+
+@njit(cache=True)
+def rotvec_quat(x, y, z):
+    """Quaternion of the rotation vector (x, y, z) in rad."""
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-16:
+        s = 0.5 - a2 / 48.0
+        c = 1.0 - a2 / 8.0
+    else:
+        a = math.sqrt(a2)
+        s = math.sin(a / 2) / a
+        c = math.cos(a / 2)
+    return np.array([c, s * x, s * y, s * z])
+
+
+@njit(cache=True)
+def quat_dcm(q, C):
+    """Write the DCM of unit quaternion q into C (3, 3)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    C[0, 0] = w * w + x * x - y * y - z * z
+    C[0, 1] = 2 * (x * y - w * z)
+    C[0, 2] = 2 * (x * z + w * y)
+    C[1, 0] = 2 * (x * y + w * z)
+    C[1, 1] = w * w - x * x + y * y - z * z
+    C[1, 2] = 2 * (y * z - w * x)
+    C[2, 0] = 2 * (x * z - w * y)
+    C[2, 1] = 2 * (y * z + w * x)
+    C[2, 2] = w * w - x * x - y * y + z * z
+
+
+@njit(cache=True)
+def nav_rates(lat, h, vn, ve, vd):
+    """(omega_ie_n, omega_en_n, g) at a position and velocity."""
+    R_M, R_N = radii(lat)
+    sl, cl = math.sin(lat), math.cos(lat)
+    wie = np.array([earth.OMEGA_E * cl, 0.0, -earth.OMEGA_E * sl])
+    wen = np.array([ve / (R_N + h), -vn / (R_M + h), -ve * sl / cl / (R_N + h)])
+    return wie, wen, gravity(lat, h)
+
+
+@njit(cache=True)
+def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
+    """Advance ``nav`` (10,) in place over one IMU interval.
+
+    Parameters
+    ----------
+    nav : (10,) state at k-1 on entry, at k on exit.
+    nav_prev : (10,) state at k-2 (for midpoint extrapolation); overwritten with the entry
+        value of ``nav``.
+    dth, dv : (3,) increments over the interval (rad, m/s), already compensated.
+    dth_prev, dv_prev : (3,) increments of the previous interval.
+    dt : interval in s.
+    C : (3, 3) work array; holds ``C_bn(k-1)`` on exit (used by the filter).
+    """
+    # midpoint position/velocity by extrapolation from the two previous epochs
+    lat_m = 1.5 * nav[0] - 0.5 * nav_prev[0]
+    h_m = 1.5 * nav[2] - 0.5 * nav_prev[2]
+    vn_m = 1.5 * nav[3] - 0.5 * nav_prev[3]
+    ve_m = 1.5 * nav[4] - 0.5 * nav_prev[4]
+    vd_m = 1.5 * nav[5] - 0.5 * nav_prev[5]
+    wie, wen, g = nav_rates(lat_m, h_m, vn_m, ve_m, vd_m)
+    zx, zy, zz = (wie[0] + wen[0]) * dt, (wie[1] + wen[1]) * dt, (wie[2] + wen[2]) * dt
+
+    # sculling-corrected body velocity increment
+    fx = dv[0] + 0.5 * (dth[1] * dv[2] - dth[2] * dv[1]) + (
+        dth_prev[1] * dv[2] - dth_prev[2] * dv[1] + dv_prev[1] * dth[2] - dv_prev[2] * dth[1]) / 12
+    fy = dv[1] + 0.5 * (dth[2] * dv[0] - dth[0] * dv[2]) + (
+        dth_prev[2] * dv[0] - dth_prev[0] * dv[2] + dv_prev[2] * dth[0] - dv_prev[0] * dth[2]) / 12
+    fz = dv[2] + 0.5 * (dth[0] * dv[1] - dth[1] * dv[0]) + (
+        dth_prev[0] * dv[1] - dth_prev[1] * dv[0] + dv_prev[0] * dth[1] - dv_prev[1] * dth[0]) / 12
+    # second-order rotation compensation dtheta x (dtheta x dv) / 6 (exact for constant
+    # rate and specific force to third order; ~1e-5 m/s per banked turn without it)
+    tdv = dth[0] * dv[0] + dth[1] * dv[1] + dth[2] * dv[2]
+    tt = dth[0] * dth[0] + dth[1] * dth[1] + dth[2] * dth[2]
+    fx += (dth[0] * tdv - dv[0] * tt) / 6
+    fy += (dth[1] * tdv - dv[1] * tt) / 6
+    fz += (dth[2] * tdv - dv[2] * tt) / 6
+    quat_dcm(nav[6:10], C)
+    an = C[0, 0] * fx + C[0, 1] * fy + C[0, 2] * fz
+    ae = C[1, 0] * fx + C[1, 1] * fy + C[1, 2] * fz
+    ad = C[2, 0] * fx + C[2, 1] * fy + C[2, 2] * fz
+    # (I - [zeta x]/2) applied to the rotated increment
+    dvn = an - 0.5 * (zy * ad - zz * ae)
+    dve = ae - 0.5 * (zz * an - zx * ad)
+    dvd = ad - 0.5 * (zx * ae - zy * an)
+    cx = 2 * wie[0] + wen[0]
+    cy = 2 * wie[1] + wen[1]
+    cz = 2 * wie[2] + wen[2]
+    dvn += -(cy * vd_m - cz * ve_m) * dt
+    dve += -(cz * vn_m - cx * vd_m) * dt
+    dvd += (g - (cx * ve_m - cy * vn_m)) * dt
+
+    for i in range(10):
+        nav_prev[i] = nav[i]
+    vn0, ve0, vd0 = nav[3], nav[4], nav[5]
+    nav[3] += dvn
+    nav[4] += dve
+    nav[5] += dvd
+
+    # position, trapezoidal with midpoint radii
+    h_new = nav[2] - 0.5 * (vd0 + nav[5]) * dt
+    h_mid = 0.5 * (nav[2] + h_new)
+    R_M, R_N = radii(nav[0])
+    lat_new = nav[0] + 0.5 * (vn0 + nav[3]) / (R_M + h_mid) * dt
+    lat_mid = 0.5 * (nav[0] + lat_new)
+    R_M, R_N = radii(lat_mid)
+    lat_new = nav[0] + 0.5 * (vn0 + nav[3]) / (R_M + h_mid) * dt
+    lat_mid = 0.5 * (nav[0] + lat_new)
+    nav[1] += 0.5 * (ve0 + nav[4]) / ((R_N + h_mid) * math.cos(lat_mid)) * dt
+    nav[0] = lat_new
+    nav[2] = h_new
+
+    # attitude: recompute omega_in at the midpoint with the updated velocity
+    wie, wen, g = nav_rates(lat_mid, h_mid, 0.5 * (vn0 + nav[3]), 0.5 * (ve0 + nav[4]),
+                            0.5 * (vd0 + nav[5]))
+    qn = rotvec_quat(-(wie[0] + wen[0]) * dt, -(wie[1] + wen[1]) * dt, -(wie[2] + wen[2]) * dt)
+    bx = dth[0] + (dth_prev[1] * dth[2] - dth_prev[2] * dth[1]) / 12
+    by = dth[1] + (dth_prev[2] * dth[0] - dth_prev[0] * dth[2]) / 12
+    bz = dth[2] + (dth_prev[0] * dth[1] - dth_prev[1] * dth[0]) / 12
+    qb = rotvec_quat(bx, by, bz)
+    q = quat_mult(qn, quat_mult(nav[6:10], qb))
+    nq = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    for i in range(4):
+        nav[6 + i] = q[i] / nq
+
+
+@njit(cache=True)
+def _run(nav0, dtheta, dv, dt, out):
+    n = dtheta.shape[0]
+    nav = nav0.copy()
+    prev = nav0.copy()
+    C = np.empty((3, 3))
+    out[0] = nav
+    for k in range(n):
+        kp = k - 1 if k > 0 else 0
+        step(nav, prev, dtheta[k], dv[k], dtheta[kp], dv[kp], dt, C)
+        if k == 0:
+            prev[:] = nav0
+        out[k + 1] = nav
+
+
+@dataclass
+class NavSolution:
+    """Strapdown output at every IMU sample: ``lla`` (n+1, 3), ``vel_n`` (n+1, 3),
+    ``q_bn`` (n+1, 4)."""
+
+    lla: np.ndarray
+    vel_n: np.ndarray
+    q_bn: np.ndarray
+
+    @property
+    def C_bn(self) -> np.ndarray:
+        return quat_to_dcm(self.q_bn)
+
+
+def pack(lla, vel_n, C_bn) -> np.ndarray:
+    """Navigation state array (10,) from position, velocity and ``C_bn``."""
+    return np.concatenate([np.asarray(lla, float), np.asarray(vel_n, float), dcm_to_quat(C_bn)])
+
+
+def mechanize(lla0, vel0_n, C_bn0, dtheta, dv, dt: float) -> NavSolution:
+    """Free-inertial navigation from an initial state over increments.
+
+    Parameters
+    ----------
+    lla0 : (3,) initial lat, lon (rad), h (m). vel0_n : (3,) m/s. C_bn0 : (3, 3).
+    dtheta, dv : (n, 3) angular (rad) and velocity (m/s) increments in body axes.
+    dt : IMU interval in s.
+    """
+    dtheta = np.ascontiguousarray(dtheta, dtype=float)
+    dv = np.ascontiguousarray(dv, dtype=float)
+    if dtheta.shape != dv.shape or dtheta.ndim != 2 or dtheta.shape[1] != 3:
+        raise ValueError("`dtheta` and `dv` must both have shape (n, 3)")
+    out = np.empty((len(dtheta) + 1, 10))
+    _run(pack(lla0, vel0_n, C_bn0), dtheta, dv, float(dt), out)
+    return NavSolution(out[:, :3], out[:, 3:6], out[:, 6:])

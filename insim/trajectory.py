@@ -1,0 +1,531 @@
+"""Truth trajectories and their exact IMU increments.
+
+A trajectory is any object with ``start_time``, ``end_time`` and ``motion(t)`` returning a
+:class:`Motion` (position, NED velocity and its time derivative, Euler angles and their
+rates) at arbitrary times. Two are provided:
+
+* :class:`SurveyStrips`: an aerial photogrammetry flight over WGS84, parallel strips joined
+  by coordinated banked turns with smooth roll-in and roll-out, optional climb and lead-in.
+  Heading rate and climb rate are joined by C2 ramps, so acceleration and angular
+  rate are continuous and every quantity is analytic except latitude and longitude, which are
+  integrated by Gauss-Legendre quadrature to round-off level.
+* :class:`FileTrajectory`: a reference trajectory read from CSV, interpolated by quintic
+  splines (velocity and acceleration are the derivatives of the position spline).
+
+:func:`exact_imu` integrates the true angular rate ``omega_ib_b`` and specific force ``f_ib_b``
+over each IMU interval by Gauss-Legendre quadrature, giving the increments an ideal IMU would
+output. The strapdown then reproduces the truth to its own algorithmic error.
+
+References
+----------
+.. [1] P. D. Groves (2013), eqs. 2.56 (Euler rates), 5.53-5.54 (NED velocity equation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+from scipy.optimize import brentq
+
+from . import earth
+
+GAUSS_NODES, GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(3)
+
+
+@dataclass
+class Motion:
+    """Kinematic truth at a set of times; every array is time-major.
+
+    Attributes
+    ----------
+    lla : (n, 3) latitude, longitude in rad, height in m.
+    vel_n : (n, 3) NED velocity in m/s.
+    acc_n : (n, 3) time derivative of ``vel_n`` (NED components) in m/s^2.
+    rph : (n, 3) roll, pitch, heading in rad.
+    rph_rate : (n, 3) their time derivatives in rad/s.
+    """
+
+    lla: np.ndarray
+    vel_n: np.ndarray
+    acc_n: np.ndarray
+    rph: np.ndarray
+    rph_rate: np.ndarray
+
+
+@dataclass
+class Truth:
+    """Truth at the IMU sample times and the exact increments between them.
+
+    Attributes
+    ----------
+    time : (n + 1,) s.
+    lla, vel_n, rph : (n + 1, 3) as in :class:`Motion`.
+    dtheta, dv : (n, 3) exact angular (rad) and velocity (m/s) increments in body axes over
+        the interval ending at ``time[k + 1]``.
+    """
+
+    time: np.ndarray
+    lla: np.ndarray
+    vel_n: np.ndarray
+    rph: np.ndarray
+    dtheta: np.ndarray
+    dv: np.ndarray
+
+    @property
+    def dt(self) -> float:
+        return float(self.time[1] - self.time[0])
+
+
+class RampProfile:
+    """Piecewise rate r(t): constants joined by raised-cosine ramps; analytic r, its integral
+    and its derivative, vectorised over t.
+
+    Built from pieces ``(duration, r_start, r_end)``; a piece with ``r_start != r_end`` is a
+    ramp ``r0 + (r1 - r0)(s - sin(2 pi s)/(2 pi))``, ``s = (t - t0)/T``, whose first and
+    second derivatives vanish at both ends, so the rate is C2: roll rate and roll acceleration
+    stay continuous and the Gauss quadrature of the IMU increments stays exact to round-off
+    (a C1 raised-cosine ramp leaves a kink that costs ~1e-7 rad per turn at 250 Hz).
+    """
+
+    def __init__(self, pieces, t0: float = 0.0):
+        p = np.array(pieces, dtype=float).reshape(-1, 3)
+        self.T = p[:, 0]
+        self.r0 = p[:, 1]
+        self.r1 = p[:, 2]
+        self.t_start = t0 + np.concatenate([[0.0], np.cumsum(self.T)[:-1]])
+        self.area = self.T * (self.r0 + self.r1) / 2
+        self.cum = np.concatenate([[0.0], np.cumsum(self.area)[:-1]])
+        self.end = t0 + float(np.sum(self.T))
+
+    def evaluate(self, t):
+        """Return (integral from t0, rate, rate derivative) at times t."""
+        t = np.ascontiguousarray(t, dtype=float)
+        out = np.empty((3,) + t.shape)
+        _ramp_eval(t.ravel(), self.t_start, self.T, self.r0, self.r1, self.cum,
+                   out.reshape(3, -1))
+        return out[0], out[1], out[2]
+
+
+@njit(cache=True)
+def _ramp_eval(t, t_start, T, r0, r1, cum, out):
+    m = len(T)
+    for j in range(t.size):
+        i = np.searchsorted(t_start, t[j], side="right") - 1
+        i = min(max(i, 0), m - 1)
+        tau = max(t[j] - t_start[i], 0.0)
+        dr = r1[i] - r0[i]
+        if tau > T[i]:
+            out[0, j] = cum[i] + T[i] * (r0[i] + r1[i]) / 2 + (tau - T[i]) * r1[i]
+            out[1, j] = r1[i]
+            out[2, j] = 0.0
+        else:
+            s = tau / T[i]
+            sn, cs = math.sin(2 * math.pi * s), math.cos(2 * math.pi * s)
+            out[0, j] = cum[i] + r0[i] * tau + dr * T[i] * (s * s / 2 + (cs - 1) / (4 * math.pi**2))
+            out[1, j] = r0[i] + dr * (s - sn / (2 * math.pi))
+            out[2, j] = dr / T[i] * (1 - cs)
+
+
+@njit(cache=True)
+def _hermite(t, tg, y, dy):
+    """Cubic Hermite interpolation of samples y (m,) with derivatives dy on a uniform grid."""
+    h = tg[1] - tg[0]
+    out = np.empty(t.shape)
+    for j in range(t.size):
+        i = min(max(int((t[j] - tg[0]) / h), 0), len(tg) - 2)
+        s = (t[j] - tg[i]) / h
+        out[j] = ((1 + 2 * s) * (1 - s) ** 2 * y[i] + s * (1 - s) ** 2 * h * dy[i]
+                  + s * s * (3 - 2 * s) * y[i + 1] + s * s * (s - 1) * h * dy[i + 1])
+    return out
+
+
+class SurveyStrips:
+    """Photogrammetric survey flight: parallel strips joined by coordinated banked turns.
+
+    The aircraft starts at ``(lat_deg, lon_deg, height_m)`` heading ``strip_heading_deg``,
+    flies a straight lead-in (climbing ``climb_m`` if set), then ``n_strips`` strips of
+    ``strip_length_m`` spaced ``strip_spacing_m`` to the right of the first, back and forth,
+    then the same lines in reverse order, and so on until ``duration_s``. A turn between
+    strips is a 90-straight-90 turn when the spacing exceeds the turn diameter and a
+    teardrop (turn away, then back) otherwise; each turn reverses the heading exactly and is
+    solved numerically so that the next strip lies on its line. Bank angle follows the
+    coordinated-turn relation tan(roll) = V_h * heading_rate / g; pitch is the flight-path
+    angle plus ``pitch_trim_deg``. Speed is ``speed_mps`` (true airspeed, no wind).
+    """
+
+    def __init__(
+        self,
+        duration_s: float = 3600.0,
+        lat_deg: float = 30.5,
+        lon_deg: float = 114.3,
+        height_m: float = 1000.0,
+        speed_mps: float = 70.0,
+        strip_length_m: float = 6000.0,
+        strip_spacing_m: float = 400.0,
+        n_strips: int = 6,
+        strip_heading_deg: float = 0.0,
+        bank_deg: float = 25.0,
+        roll_time_s: float = 4.0,
+        lead_in_s: float = 60.0,
+        climb_m: float = 0.0,
+        climb_rate_mps: float = 3.0,
+        pitch_trim_deg: float = 2.0,
+        start_time_s: float = 0.0,
+    ):
+        if duration_s <= 0:
+            raise ValueError("`duration_s` must be positive")
+        if not 0 < bank_deg < 60:
+            raise ValueError("`bank_deg` must lie in (0, 60)")
+        if speed_mps <= 0 or strip_length_m <= 0 or n_strips < 1:
+            raise ValueError("`speed_mps`, `strip_length_m` and `n_strips` must be positive")
+        if climb_m != 0 and not 0 < climb_rate_mps < speed_mps:
+            raise ValueError("`climb_rate_mps` must lie in (0, speed_mps)")
+        self.start_time = float(start_time_s)
+        self.end_time = self.start_time + float(duration_s)
+        self.V = float(speed_mps)
+        self.lla0 = np.array([math.radians(lat_deg), math.radians(lon_deg), float(height_m)])
+        self.heading0 = math.radians(strip_heading_deg)
+        self.pitch_trim = math.radians(pitch_trim_deg)
+        g = float(earth.gravity(self.lla0[0], self.lla0[2]))
+        self.g_turn = g
+        self.turn_rate = g * math.tan(math.radians(bank_deg)) / self.V
+        self.roll_time = float(roll_time_s)
+        t0 = self.start_time
+
+        # Climb profile (vertical rate, up positive) during the lead-in.
+        climb_pieces = [(1e-3, 0.0, 0.0)]
+        if climb_m != 0:
+            c = math.copysign(climb_rate_mps, climb_m)
+            ramp = 10.0
+            hold = abs(climb_m) / climb_rate_mps - ramp
+            if hold < 0:
+                raise ValueError("`climb_m` too small for `climb_rate_mps` (needs a 10 s ramp)")
+            climb_pieces = [(ramp, 0.0, c), (hold, c, c), (ramp, c, 0.0)]
+            lead_in_s = max(lead_in_s, hold + 2 * ramp + 10.0)
+        climb_pieces.append((duration_s + 1.0, 0.0, 0.0))
+        self.climb = RampProfile(climb_pieces, t0)
+
+        # Heading-rate profile built strip by strip.
+        pieces: list[tuple[float, float, float]] = []
+        along = 0.0  # along-track position (m) where strip 1 begins, after the lead-in
+        pieces.append((lead_in_s, 0.0, 0.0))
+        order = list(range(n_strips)) + list(range(n_strips - 2, 0, -1)) if n_strips > 1 else [0]
+        elapsed, k, direction = lead_in_s, 0, 1.0
+        self.strip_times: list[tuple[float, float]] = []
+        while elapsed < duration_s:
+            target = strip_length_m if direction > 0 else 0.0
+            straight = max((target - along) * direction / self.V, 1.0)
+            self.strip_times.append((t0 + elapsed, t0 + elapsed + straight))
+            pieces.append((straight, 0.0, 0.0))
+            elapsed += straight
+            along = target
+            if n_strips == 1:
+                offset = 0.0
+            else:
+                nxt = order[(k + 1) % len(order)]
+                offset = (nxt - order[k % len(order)]) * strip_spacing_m
+            k += 1
+            turn, d_along = self._turn(offset * direction, direction)
+            pieces.extend(turn)
+            elapsed += sum(p[0] for p in turn)
+            along += d_along
+            direction = -direction
+        pieces.append((duration_s + 10.0, 0.0, 0.0))
+        self.heading = RampProfile(pieces, t0)
+        self._integrate_position()
+
+    # -- turns -----------------------------------------------------------------------------
+    def _arc(self, dpsi: float):
+        """Pieces of a turn by ``dpsi`` rad (signed) at the configured bank, smooth ramps."""
+        w = math.copysign(self.turn_rate, dpsi)
+        tr = self.roll_time
+        hold = abs(dpsi) / self.turn_rate - tr
+        if hold < 0:  # short turn: lower peak rate, ramps only
+            w = dpsi / tr
+            hold = 0.0
+        return [(tr, 0.0, w), (hold, w, w), (tr, w, 0.0)]
+
+    def _displacement(self, pieces):
+        """Planar (along, cross-right) displacement of a piece list at speed V from heading 0."""
+        prof = RampProfile(pieces)
+        n = 2000
+        t = np.linspace(0.0, prof.end, n + 1)
+        psi = prof.evaluate(t)[0]
+        w = np.ones(n + 1)
+        w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+        h = prof.end / n / 3.0
+        return self.V * h * np.sum(w * np.cos(psi)), self.V * h * np.sum(w * np.sin(psi))
+
+    def _turn(self, cross: float, direction: float):
+        """Turn reversing heading that moves ``cross`` m to the right (in the aircraft's
+        frame at entry). Returns its pieces and its along-track displacement (strip axis)."""
+        side = 1.0 if cross >= 0 else -1.0
+        diameter = 2 * self.V / self.turn_rate
+        if abs(cross) >= diameter:
+            def build(x):
+                return self._arc(side * math.pi / 2) + [(x, 0.0, 0.0)] + self._arc(side * math.pi / 2)
+            lo, hi = 0.0, abs(cross) / self.V + 10.0
+        else:
+            def build(x):
+                return self._arc(-side * x) + self._arc(side * (math.pi + 2 * x)) + self._arc(-side * x)
+            lo, hi = 0.0, math.pi / 2
+        def miss(x):
+            return self._displacement(build(x))[1] - cross
+        if abs(miss(lo)) < 1e-6 or miss(lo) * miss(hi) > 0:
+            x = lo if abs(miss(lo)) < abs(miss(hi)) else hi
+        else:
+            x = brentq(miss, lo, hi, xtol=1e-10)
+        pieces = build(x)
+        return pieces, self._displacement(pieces)[0] * direction
+
+    # -- kinematics ------------------------------------------------------------------------
+    def _velocity(self, t):
+        h_rel, c, dc = self.climb.evaluate(t)
+        psi0, w, dw = self.heading.evaluate(t)
+        psi = self.heading0 + psi0
+        vh = np.sqrt(self.V**2 - c**2)
+        dvh = -c * dc / vh
+        cp, sp = np.cos(psi), np.sin(psi)
+        vel = np.stack([vh * cp, vh * sp, -c], axis=-1)
+        acc = np.stack([dvh * cp - vh * w * sp, dvh * sp + vh * w * cp, -dc], axis=-1)
+        return h_rel, psi, w, dw, c, dc, vh, dvh, vel, acc
+
+    def _integrate_position(self):
+        """Latitude and longitude on a 20 Hz grid by 3-point Gauss quadrature per interval,
+        iterated on the weak latitude dependence of the radii (converges to round-off)."""
+        h_grid = 0.05
+        n = int(math.ceil((self.end_time + 1.0 - self.start_time) / h_grid))
+        tg = self.start_time + h_grid * np.arange(n + 1)
+        tn = (tg[:-1, None] + h_grid / 2 * (1 + GAUSS_NODES)).ravel()
+        hn = self.lla0[2] + self.climb.evaluate(tn)[0]
+        hg = self.lla0[2] + self.climb.evaluate(tg)[0]
+        vn = self._velocity(tn)[8]
+        vg = self._velocity(tg)[8]
+        lat_n = np.full(tn.shape, self.lla0[0])
+        for _ in range(4):
+            R_M, R_N = earth.radii(lat_n)
+            rate = (vn[:, 0] / (R_M + hn)).reshape(-1, 3) @ GAUSS_WEIGHTS * h_grid / 2
+            lat_g = self.lla0[0] + np.concatenate([[0.0], np.cumsum(rate)])
+            R_Mg, R_Ng = earth.radii(lat_g)
+            dlat_g = vg[:, 0] / (R_Mg + hg)
+            lat_n = _hermite(tn, tg, lat_g, dlat_g)
+        R_M, R_N = earth.radii(lat_n)
+        rate = (vn[:, 1] / ((R_N + hn) * np.cos(lat_n))).reshape(-1, 3) @ GAUSS_WEIGHTS * h_grid / 2
+        lon_g = self.lla0[1] + np.concatenate([[0.0], np.cumsum(rate)])
+        dlon_g = vg[:, 1] / ((R_Ng + hg) * np.cos(lat_g))
+        self._grid = (tg, lat_g, dlat_g, lon_g, dlon_g)
+
+    def motion(self, t) -> Motion:
+        t = np.asarray(t, dtype=float)
+        if np.any(t < self.start_time - 1e-9) or np.any(t > self.end_time + 1e-6):
+            raise ValueError("`t` outside the trajectory's time span")
+        h_rel, psi, w, dw, c, dc, vh, dvh, vel, acc = self._velocity(t)
+        tg, lat_g, dlat_g, lon_g, dlon_g = self._grid
+        lla = np.stack(
+            [_hermite(t, tg, lat_g, dlat_g), _hermite(t, tg, lon_g, dlon_g), self.lla0[2] + h_rel],
+            axis=-1,
+        )
+        g = self.g_turn
+        roll = np.arctan2(vh * w, g)
+        droll = g * (vh * dw + dvh * w) / (g**2 + (vh * w) ** 2)
+        pitch = np.arcsin(c / self.V) + self.pitch_trim
+        dpitch = dc / vh
+        rph = np.stack([roll, pitch, (psi + np.pi) % (2 * np.pi) - np.pi], axis=-1)
+        rph_rate = np.stack([droll, dpitch, w], axis=-1)
+        return Motion(lla, vel, acc, rph, rph_rate)
+
+
+TRAJECTORY_COLUMNS = (
+    "time_s", "lat_deg", "lon_deg", "height_m", "vel_n_mps", "vel_e_mps", "vel_d_mps",
+    "roll_deg", "pitch_deg", "heading_deg",
+)
+
+
+class FileTrajectory:
+    """Reference trajectory from a CSV file with the header of ``TRAJECTORY_COLUMNS``.
+
+    Position (lat, lon, h) and unwrapped Euler angles are interpolated by quintic splines;
+    velocity and acceleration are the spline's derivatives mapped to NED, so they are
+    consistent with position. The file's velocity columns are checked against the spline
+    (a mismatch above ``vel_tolerance_mps`` RMS is reported as an error: the file is
+    inconsistent or too coarse). Samples must be at 10 Hz or faster.
+    """
+
+    def __init__(self, path: str | Path, vel_tolerance_mps: float = 0.5):
+        from scipy.interpolate import make_interp_spline
+
+        path = Path(path)
+        data = read_trajectory_csv(path)
+        t = data[:, 0]
+        self.start_time, self.end_time = float(t[0]), float(t[-1])
+        lat, lon = np.radians(data[:, 1]), np.unwrap(np.radians(data[:, 2]))
+        rph = np.radians(data[:, 7:10])
+        rph[:, 2] = np.unwrap(rph[:, 2])
+        self._pos = make_interp_spline(t, np.column_stack([lat, lon, data[:, 3]]), k=5)
+        self._att = make_interp_spline(t, rph, k=5)
+        mid = self.motion(t)
+        err = np.sqrt(np.mean(np.sum((mid.vel_n - data[:, 4:7]) ** 2, axis=1)))
+        if not err <= vel_tolerance_mps:
+            raise ValueError(
+                f"{path}: velocity columns disagree with the position by {err:.3f} m/s RMS "
+                f"(tolerance {vel_tolerance_mps} m/s)"
+            )
+
+    def motion(self, t) -> Motion:
+        t = np.asarray(t, dtype=float)
+        p, dp, ddp = self._pos(t), self._pos(t, 1), self._pos(t, 2)
+        lat, h = p[..., 0], p[..., 2]
+        dlat, dlon, dh = dp[..., 0], dp[..., 1], dp[..., 2]
+        R_M, R_N = earth.radii(lat)
+        s, c = np.sin(lat), np.cos(lat)
+        w = 1 - earth.E2 * s**2
+        dRM = 3 * earth.A * (1 - earth.E2) * earth.E2 * s * c / w**2.5 * dlat
+        dRN = earth.A * earth.E2 * s * c / w**1.5 * dlat
+        vel = np.stack([(R_M + h) * dlat, (R_N + h) * c * dlon, -dh], axis=-1)
+        acc = np.stack(
+            [
+                (dRM + dh) * dlat + (R_M + h) * ddp[..., 0],
+                ((dRN + dh) * c - (R_N + h) * s * dlat) * dlon + (R_N + h) * c * ddp[..., 1],
+                -ddp[..., 2],
+            ],
+            axis=-1,
+        )
+        rph = self._att(t)
+        rph = rph.copy()
+        rph[..., 2] = (rph[..., 2] + np.pi) % (2 * np.pi) - np.pi
+        return Motion(p, vel, acc, rph, self._att(t, 1))
+
+
+def read_trajectory_csv(path: Path) -> np.ndarray:
+    """Read and check a reference-trajectory CSV; errors name the file and line."""
+    if not path.is_file():
+        raise ValueError(f"{path}: no such trajectory file")
+    with path.open() as f:
+        header = [h.strip() for h in f.readline().strip().split(",")]
+        if header != list(TRAJECTORY_COLUMNS):
+            raise ValueError(
+                f"{path}:1: header must be {','.join(TRAJECTORY_COLUMNS)}, got {','.join(header)}"
+            )
+        rows = []
+        for lineno, line in enumerate(f, start=2):
+            if not line.strip():
+                continue
+            parts = line.split(",")
+            try:
+                values = [float(x) for x in parts]
+            except ValueError:
+                raise ValueError(f"{path}:{lineno}: not a number in {line.strip()!r}") from None
+            if len(values) != len(TRAJECTORY_COLUMNS) or not np.all(np.isfinite(values)):
+                raise ValueError(
+                    f"{path}:{lineno}: expected {len(TRAJECTORY_COLUMNS)} finite values"
+                )
+            rows.append(values)
+    data = np.array(rows)
+    if len(data) < 6:
+        raise ValueError(f"{path}: needs at least 6 samples, has {len(data)}")
+    dt = np.diff(data[:, 0])
+    bad = np.flatnonzero(dt <= 0)
+    if bad.size:
+        raise ValueError(f"{path}:{bad[0] + 3}: time does not increase")
+    if dt.max() > 0.1 + 1e-9:
+        k = int(np.argmax(dt))
+        raise ValueError(f"{path}:{k + 3}: gap of {dt[k]:.3f} s (samples must be 10 Hz or faster)")
+    return data
+
+
+def write_trajectory_csv(path: Path, time, lla, vel_n, rph) -> None:
+    """Write a reference trajectory CSV (the format :class:`FileTrajectory` reads)."""
+    arr = np.column_stack(
+        [time, np.degrees(lla[:, 0]), np.degrees(lla[:, 1]), lla[:, 2], vel_n, np.degrees(rph)]
+    )
+    np.savetxt(path, arr, delimiter=",", header=",".join(TRAJECTORY_COLUMNS), comments="",
+               fmt=["%.6f", "%.12f", "%.12f", "%.6f"] + ["%.8f"] * 3 + ["%.10f"] * 3)
+
+
+def body_rates(m: Motion):
+    """True ``omega_ib_b`` (n, 3) in rad/s and ``f_ib_b`` (n, 3) in m/s^2 of a Motion [1]_.
+
+    ``omega_ib_b = omega_nb_b(Euler rates) + C_nb (omega_ie_n + omega_en_n)`` and
+    ``f_ib_b = C_nb (dv_n/dt + (2 omega_ie_n + omega_en_n) x v_n - g_n)``.
+    """
+    n = len(m.lla)
+    omega, f = np.empty((n, 3)), np.empty((n, 3))
+    _body_rates(np.ascontiguousarray(m.lla), np.ascontiguousarray(m.vel_n),
+                np.ascontiguousarray(m.acc_n), np.ascontiguousarray(m.rph),
+                np.ascontiguousarray(m.rph_rate), omega, f)
+    return omega, f
+
+
+@njit(cache=True)
+def _gravity(lat, h):
+    s2 = math.sin(lat) ** 2
+    g0 = earth.GAMMA_E * (1.0 + earth.K_SOMIGLIANA * s2) / math.sqrt(1.0 - earth.E2 * s2)
+    return g0 * (1.0 - 2.0 / earth.A * (1.0 + earth.F + earth.M_RATIO - 2.0 * earth.F * s2) * h
+                 + 3.0 / earth.A**2 * h * h)
+
+
+@njit(cache=True)
+def _body_rates(lla, vel, acc, rph, rate, omega, f):
+    for k in range(lla.shape[0]):
+        lat, h = lla[k, 0], lla[k, 2]
+        sl, cl = math.sin(lat), math.cos(lat)
+        w = 1.0 - earth.E2 * sl * sl
+        R_N = earth.A / math.sqrt(w)
+        R_M = R_N * (1.0 - earth.E2) / w
+        vn, ve, vd = vel[k, 0], vel[k, 1], vel[k, 2]
+        wie = (earth.OMEGA_E * cl, 0.0, -earth.OMEGA_E * sl)
+        wen = (ve / (R_N + h), -vn / (R_M + h), -ve * sl / cl / (R_N + h))
+        win = (wie[0] + wen[0], wie[1] + wen[1], wie[2] + wen[2])
+        a = (2 * wie[0] + wen[0], 2 * wie[1] + wen[1], 2 * wie[2] + wen[2])
+        fn0 = acc[k, 0] + a[1] * vd - a[2] * ve
+        fn1 = acc[k, 1] + a[2] * vn - a[0] * vd
+        fn2 = acc[k, 2] + a[0] * ve - a[1] * vn - _gravity(lat, h)
+        sr, cr = math.sin(rph[k, 0]), math.cos(rph[k, 0])
+        sp, cp = math.sin(rph[k, 1]), math.cos(rph[k, 1])
+        sh, ch = math.sin(rph[k, 2]), math.cos(rph[k, 2])
+        # C_bn columns; C_nb = C_bn^T, so (C_nb x)_i = sum_j C_bn[j, i] x_j
+        c00, c01, c02 = cp * ch, -cr * sh + sr * sp * ch, sr * sh + cr * sp * ch
+        c10, c11, c12 = cp * sh, cr * ch + sr * sp * sh, -sr * ch + cr * sp * sh
+        c20, c21, c22 = -sp, sr * cp, cr * cp
+        dr, dp, dy = rate[k, 0], rate[k, 1], rate[k, 2]
+        omega[k, 0] = dr - dy * sp + c00 * win[0] + c10 * win[1] + c20 * win[2]
+        omega[k, 1] = dp * cr + dy * cp * sr + c01 * win[0] + c11 * win[1] + c21 * win[2]
+        omega[k, 2] = -dp * sr + dy * cp * cr + c02 * win[0] + c12 * win[1] + c22 * win[2]
+        f[k, 0] = c00 * fn0 + c10 * fn1 + c20 * fn2
+        f[k, 1] = c01 * fn0 + c11 * fn1 + c21 * fn2
+        f[k, 2] = c02 * fn0 + c12 * fn1 + c22 * fn2
+
+
+def exact_imu(trajectory, rate_hz: float, start_time: float | None = None,
+              end_time: float | None = None) -> Truth:
+    """Truth at ``rate_hz`` and exact IMU increments by 3-point Gauss-Legendre quadrature.
+
+    Parameters
+    ----------
+    trajectory : object with ``start_time``, ``end_time`` and ``motion(t)``.
+    rate_hz : IMU sample rate in Hz.
+
+    Returns
+    -------
+    Truth
+    """
+    if not rate_hz > 0:
+        raise ValueError("`rate_hz` must be positive")
+    t0 = trajectory.start_time if start_time is None else start_time
+    t1 = trajectory.end_time if end_time is None else end_time
+    dt = 1.0 / rate_hz
+    n = int(math.floor((t1 - t0) / dt + 1e-9))
+    if n < 2:
+        raise ValueError("trajectory shorter than two IMU intervals")
+    time = t0 + dt * np.arange(n + 1)
+    m = trajectory.motion(time)
+    tn = (time[:-1, None] + dt / 2 * (1 + GAUSS_NODES)).ravel()
+    omega, f = body_rates(trajectory.motion(tn))
+    w = GAUSS_WEIGHTS * dt / 2
+    dtheta = np.einsum("nkj,k->nj", omega.reshape(n, 3, 3), w)
+    dv = np.einsum("nkj,k->nj", f.reshape(n, 3, 3), w)
+    return Truth(time, m.lla, m.vel_n, m.rph, dtheta, dv)

@@ -1,0 +1,23 @@
+import numpy as np
+import pytest
+
+from insim.trajectory import Motion
+
+
+class Static:
+    """A stationary IMU at a fixed position and attitude (a trajectory for tests)."""
+
+    def __init__(self, duration_s=600.0, lat_deg=45.0, height_m=100.0, rph=(0.0, 0.0, 0.0)):
+        self.start_time, self.end_time = 0.0, float(duration_s)
+        self.lla = np.array([np.radians(lat_deg), 0.2, height_m])
+        self.rph = np.asarray(rph, float)
+
+    def motion(self, t):
+        n = len(np.atleast_1d(t))
+        z = np.zeros((n, 3))
+        return Motion(np.tile(self.lla, (n, 1)), z, z.copy(), np.tile(self.rph, (n, 1)), z.copy())
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261212)
