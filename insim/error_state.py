@@ -1,0 +1,284 @@
+"""Error-state layout, filter models as data, and the error dynamics F.
+
+Conventions (one place, tested by NEES and the Jacobian tests):
+
+* navigation errors are **estimate minus truth**: ``dr_n = D (p_est - p_true)`` in NED metres
+  with ``D = diag(R_M + h, (R_N + h) cos L, -1)``; ``dv_n = v_est - v_true``; attitude
+  ``phi`` with ``C_bn_est = (I - [phi x]) C_bn_true``;
+* sensor and lever-arm errors are **truth minus estimate**, so the closed-loop feedback adds
+  the estimated error to the estimate: ``b_est += x_b``.
+
+The state is ``[dr_n, dv_n, phi | blocks... | d_lever_b]``: 9 navigation states, then the
+model's sensor blocks in the order given, then the antenna lever arm (3). A block is a
+``(quantity, process)`` pair: quantity one of :data:`QUANTITIES`, process one of
+:data:`PROCESSES`. Table 1 of the paper is therefore data (:data:`PAPER_MODELS`)::
+
+    m6  = gyro_bias/random_walk + accel_bias/random_walk                      (18 states)
+    m12 = m6 + gyro_scale/constant + accel_scale/constant                     (24)
+    m15 = m12 + gyro_bias/gauss_markov                                        (27)
+
+Continuous error dynamics (EQUATIONS.md, Shin 2005, KF-GINS)::
+
+    dr'  = F_rr dr + dv
+    dv'  = F_vr dr + F_vv dv + [(C_bn f_b) x] phi + C_bn (d_b_a + diag(f_b) d_s_a) + C_bn w_a
+    phi' = F_phir dr + F_phiv dv - [omega_in x] phi - C_bn (d_b_g + diag(omega_b) d_s_g) - C_bn w_g
+    constant x' = 0;  random walk x' = w (PSD q);  Gauss-Markov x' = -x/tau + w (PSD 2 s^2/tau)
+
+Over a propagation interval T the sensor columns of ``F T`` are the exact integrals
+``sum C_bn dt``, ``sum C_bn diag(dv_b)`` and ``sum C_bn diag(dtheta_b)`` accumulated sample
+by sample, so the coupling stays exact when P is propagated slower than the IMU rate.
+``Phi = I + F T + (F T)^2 / 2`` and ``Q_d = Q_c T + (F Q_c + Q_c F^T) T^2 / 2`` (the
+trapezoidal/Van Loan expansion to second order; Q_c is diagonal).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from . import earth
+from .imu import ImuSpec
+
+POS, VEL, ATT = slice(0, 3), slice(3, 6), slice(6, 9)
+NAV = slice(0, 9)
+N_NAV = 9
+
+QUANTITIES = ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "lever_arm")
+PROCESSES = ("constant", "random_walk", "gauss_markov")
+Q_GYRO_BIAS, Q_ACCEL_BIAS, Q_GYRO_SCALE, Q_ACCEL_SCALE, Q_LEVER = range(5)
+P_CONSTANT, P_RANDOM_WALK, P_GAUSS_MARKOV = range(3)
+
+PAPER_MODELS = {
+    "m6": [("gyro_bias", "random_walk"), ("accel_bias", "random_walk")],
+    "m12": [("gyro_bias", "random_walk"), ("accel_bias", "random_walk"),
+            ("gyro_scale", "constant"), ("accel_scale", "constant")],
+    "m15": [("gyro_bias", "random_walk"), ("accel_bias", "random_walk"),
+            ("gyro_scale", "constant"), ("accel_scale", "constant"),
+            ("gyro_bias", "gauss_markov")],
+}
+
+
+@dataclass
+class Block:
+    """One 3-state block: what it is, how it evolves, and its tuning (SI)."""
+
+    quantity: str
+    process: str
+    p0_sd: float = 0.0
+    psd: float = 0.0
+    tau: float = math.inf
+
+    @property
+    def key(self) -> str:
+        return f"{self.quantity}/{self.process}"
+
+
+@dataclass
+class FilterModel:
+    """A filter model: named blocks with tuning, and its nav noise and initial sigmas.
+
+    Attributes
+    ----------
+    name : str
+    blocks : list of Block (sensor blocks then the lever arm)
+    nav_p0_sd : (9,) initial sigmas of dr_n (m), dv_n (m/s), phi (rad)
+    vrw, arw : white-noise root PSDs of the accelerometer (m/s/sqrt(s)) and gyro
+        (rad/sqrt(s)).
+    """
+
+    name: str
+    blocks: list[Block]
+    nav_p0_sd: np.ndarray
+    vrw: float
+    arw: float
+    offsets: list[int] = field(init=False)
+
+    def __post_init__(self):
+        self.offsets = [N_NAV + 3 * i for i in range(len(self.blocks))]
+
+    @property
+    def n_states(self) -> int:
+        return N_NAV + 3 * len(self.blocks)
+
+    def slice(self, quantity: str, process: str | None = None) -> slice:
+        """State slice of the first block with this quantity (and process)."""
+        for b, o in zip(self.blocks, self.offsets, strict=True):
+            if b.quantity == quantity and (process is None or b.process == process):
+                return slice(o, o + 3)
+        raise KeyError(f"model {self.name!r} has no {quantity}/{process or '*'} block")
+
+    def has(self, quantity: str, process: str | None = None) -> bool:
+        try:
+            self.slice(quantity, process)
+            return True
+        except KeyError:
+            return False
+
+    def arrays(self):
+        """Numba-friendly description: (offsets, quantity ids, process ids, taus, qc, P0)."""
+        n = self.n_states
+        off = np.array(self.offsets, dtype=np.int64)
+        qid = np.array([QUANTITIES.index(b.quantity) for b in self.blocks], dtype=np.int64)
+        pid = np.array([PROCESSES.index(b.process) for b in self.blocks], dtype=np.int64)
+        tau = np.array([b.tau for b in self.blocks], dtype=float)
+        qc = np.zeros(n)
+        qc[VEL] = self.vrw**2
+        qc[ATT] = self.arw**2
+        p0 = np.zeros(n)
+        p0[NAV] = self.nav_p0_sd
+        for b, o in zip(self.blocks, self.offsets, strict=True):
+            qc[o:o + 3] = b.psd
+            p0[o:o + 3] = b.p0_sd
+        return off, qid, pid, tau, qc, np.diag(p0**2)
+
+
+def build_model(name: str, blocks, tuning: ImuSpec, nav_p0_sd, lever_arm_sd: float) -> FilterModel:
+    """A FilterModel from block pairs, tuned from an IMU spec.
+
+    Tuning rules (the filter sees the same spec the truth uses, unless told otherwise):
+
+    * a gyro (accelerometer) random-walk bias block starts with the turn-on bias sd and has
+      the rate (acceleration) random walk PSD; where the model has **no** Gauss-Markov block
+      for that sensor, the Gauss-Markov part of the truth is lumped in: its sd adds to the
+      initial sd and its PSD ``2 sigma^2/tau`` to the random walk (what a tuner of a
+      random-walk-only model does);
+    * a Gauss-Markov block takes sigma and tau from the spec (initial sd = sigma);
+    * a constant block (scale factor) starts with the scale-factor sd;
+    * a constant bias block (no random walk) starts with the turn-on bias sd.
+    """
+    blocks = [tuple(b) for b in blocks]
+    for q, p in blocks:
+        if q not in QUANTITIES or q == "lever_arm":
+            raise ValueError(f"model {name!r}: unknown block quantity `{q}`; one of "
+                             f"{', '.join(QUANTITIES[:-1])}")
+        if p not in PROCESSES:
+            raise ValueError(f"model {name!r}: unknown process `{p}`; one of {', '.join(PROCESSES)}")
+        if q.endswith("_scale") and p != "constant":
+            raise ValueError(f"model {name!r}: `{q}` supports only the `constant` process")
+    if len(set(blocks)) != len(blocks):
+        raise ValueError(f"model {name!r}: a block appears twice")
+    out = []
+    for q, p in blocks:
+        s = tuning.gyro if q.startswith("gyro") else tuning.accel
+        has_gm = (q, "gauss_markov") in blocks
+        if q.endswith("_scale"):
+            out.append(Block(q, p, p0_sd=s.scale_sd))
+        elif p == "gauss_markov":
+            out.append(Block(q, p, p0_sd=s.gm_sd, psd=2 * s.gm_sd**2 / s.gm_tau, tau=s.gm_tau))
+        else:
+            lump = 0.0 if has_gm else s.gm_sd
+            psd = s.rw**2 + (0.0 if has_gm else 2 * s.gm_sd**2 / s.gm_tau)
+            out.append(Block(q, p, p0_sd=math.hypot(s.bias_sd, lump),
+                             psd=psd if p == "random_walk" else 0.0))
+    out.append(Block("lever_arm", "constant", p0_sd=lever_arm_sd))
+    return FilterModel(name, out, np.asarray(nav_p0_sd, float), tuning.accel.white, tuning.gyro.white)
+
+
+@njit(cache=True)
+def nav_FT(FT, lat, h, vn, ve, vd, fn, T):
+    """Write the 9x9 navigation block of F*T (EQUATIONS.md) into FT (zeroed by the caller)."""
+    s = math.sin(lat)
+    w = 1.0 - earth.E2 * s * s
+    R_N = earth.A / math.sqrt(w)
+    R_M = R_N * (1.0 - earth.E2) / w
+    Rm, Rn = R_M + h, R_N + h
+    cl, sl = math.cos(lat), s
+    tl = sl / cl
+    we = earth.OMEGA_E
+    g = earth.GAMMA_E * (1.0 + earth.K_SOMIGLIANA * s * s) / math.sqrt(w) * (
+        1.0 - 2.0 / earth.A * (1.0 + earth.F + earth.M_RATIO - 2.0 * earth.F * s * s) * h
+        + 3.0 / earth.A**2 * h * h)
+    # F_rr, and dr' = dv
+    FT[0, 0] = -vd / Rm * T
+    FT[0, 2] = vn / Rm * T
+    FT[1, 0] = ve * tl / Rn * T
+    FT[1, 1] = -(vd + vn * tl) / Rn * T
+    FT[1, 2] = ve / Rn * T
+    FT[0, 3] = T
+    FT[1, 4] = T
+    FT[2, 5] = T
+    # F_vr
+    FT[3, 0] = (-2 * ve * we * cl / Rm - ve * ve / (Rm * Rn * cl * cl)) * T
+    FT[3, 2] = (vn * vd / (Rm * Rm) - ve * ve * tl / (Rn * Rn)) * T
+    FT[4, 0] = (2 * we * (vn * cl - vd * sl) / Rm + vn * ve / (Rm * Rn * cl * cl)) * T
+    FT[4, 2] = ((ve * vd + vn * ve * tl) / (Rn * Rn)) * T
+    FT[5, 0] = 2 * we * ve * sl / Rm * T
+    FT[5, 2] = (-ve * ve / (Rn * Rn) - vn * vn / (Rm * Rm) + 2 * g / (math.sqrt(R_M * R_N) + h)) * T
+    # F_vv
+    FT[3, 3] = vd / Rm * T
+    FT[3, 4] = -2 * (we * sl + ve * tl / Rn) * T
+    FT[3, 5] = vn / Rm * T
+    FT[4, 3] = (2 * we * sl + ve * tl / Rn) * T
+    FT[4, 4] = (vd + vn * tl) / Rn * T
+    FT[4, 5] = (2 * we * cl + ve / Rn) * T
+    FT[5, 3] = -2 * vn / Rm * T
+    FT[5, 4] = -2 * (we * cl + ve / Rn) * T
+    # [f_n x] phi
+    FT[3, 7] = -fn[2] * T
+    FT[3, 8] = fn[1] * T
+    FT[4, 6] = fn[2] * T
+    FT[4, 8] = -fn[0] * T
+    FT[5, 6] = -fn[1] * T
+    FT[5, 7] = fn[0] * T
+    # F_phir
+    FT[6, 0] = -we * sl / Rm * T
+    FT[6, 2] = ve / (Rn * Rn) * T
+    FT[7, 2] = -vn / (Rm * Rm) * T
+    FT[8, 0] = (-we * cl / Rm - ve / (Rm * Rn * cl * cl)) * T
+    FT[8, 2] = -ve * tl / (Rn * Rn) * T
+    # F_phiv
+    FT[6, 4] = T / Rn
+    FT[7, 3] = -T / Rm
+    FT[8, 4] = -tl / Rn * T
+    # -[omega_in x] phi
+    wx = we * cl + ve / Rn
+    wy = -vn / Rm
+    wz = -we * sl - ve * tl / Rn
+    FT[6, 7] = wz * T
+    FT[6, 8] = -wy * T
+    FT[7, 6] = -wz * T
+    FT[7, 8] = wx * T
+    FT[8, 6] = wy * T
+    FT[8, 7] = -wx * T
+
+
+@njit(cache=True)
+def build_FT(FT, nav, T, sumC, sumCf, sumCw, fn, blk_off, blk_q, blk_p, blk_tau):
+    """F*T over an interval of length T (FT zeroed and filled).
+
+    ``sumC = sum C_bn dt``, ``sumCf = sum C_bn diag(dv_b)``, ``sumCw = sum C_bn diag(dtheta_b)``
+    over the interval; ``fn`` the mean specific force in n; ``nav`` the state at its end.
+    """
+    FT[:, :] = 0.0
+    nav_FT(FT, nav[0], nav[2], nav[3], nav[4], nav[5], fn, T)
+    for b in range(len(blk_off)):
+        o = blk_off[b]
+        q = blk_q[b]
+        for i in range(3):
+            for j in range(3):
+                if q == Q_ACCEL_BIAS:
+                    FT[3 + i, o + j] = sumC[i, j]
+                elif q == Q_GYRO_BIAS:
+                    FT[6 + i, o + j] = -sumC[i, j]
+                elif q == Q_ACCEL_SCALE:
+                    FT[3 + i, o + j] = sumCf[i, j]
+                elif q == Q_GYRO_SCALE:
+                    FT[6 + i, o + j] = -sumCw[i, j]
+        if blk_p[b] == P_GAUSS_MARKOV:
+            for i in range(3):
+                FT[o + i, o + i] = -T / blk_tau[b]
+
+
+def continuous_F(model: FilterModel, lla, vel_n, C_bn, f_b, omega_ib_b) -> np.ndarray:
+    """The continuous-time F (n, n) at one instant (for tests and observability analysis)."""
+    off, qid, pid, tau, _, _ = model.arrays()
+    n = model.n_states
+    FT = np.zeros((n, n))
+    nav = np.concatenate([lla, vel_n, np.zeros(4)])
+    C = np.asarray(C_bn, float)
+    build_FT(FT, nav, 1.0, C.copy(), C * np.asarray(f_b)[None, :], C * np.asarray(omega_ib_b)[None, :],
+             C @ np.asarray(f_b, float), off, qid, pid, tau)
+    return FT

@@ -1,0 +1,73 @@
+"""Generic Kalman filter kernels (no navigation terms).
+
+All functions are numba-compiled and work in place on float64 arrays.
+
+* :func:`transition`: ``Phi = I + A + A^2 / 2`` for ``A = F T`` (sparse-aware).
+* :func:`propagate`: ``P <- Phi P Phi^T + Q_d`` with ``Q_d = diag(q) T + (A diag(q) +
+  diag(q) A^T) / 2 * T`` (Q_c diagonal; second-order Van Loan/trapezoid expansion).
+* :func:`joseph_update`: ``K = P H^T S^-1``, ``dx = K z``,
+  ``P <- (I - K H) P (I - K H)^T + K R K^T`` (Bar-Shalom et al. 2001, eq. 5.2.3-18).
+"""
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _sparse_matmul(A, B, out):
+    """out = A @ B, skipping zero entries of A (A mostly zero: transition matrices)."""
+    n, m = A.shape[0], B.shape[1]
+    out[:, :] = 0.0
+    for i in range(n):
+        for k in range(A.shape[1]):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(m):
+                    out[i, j] += a * B[k, j]
+
+
+@njit(cache=True)
+def transition(A, Phi, work):
+    """Phi = I + A + A @ A / 2 for a small-norm, sparse A = F T."""
+    _sparse_matmul(A, A, work)
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            Phi[i, j] = A[i, j] + 0.5 * work[i, j]
+        Phi[i, i] += 1.0
+
+
+@njit(cache=True)
+def propagate(P, Phi, A, qc, T, w1, w2):
+    """P <- Phi P Phi^T + Q_d in place; w1, w2 are (n, n) work arrays."""
+    n = P.shape[0]
+    _sparse_matmul(Phi, P, w1)          # w1 = Phi P
+    for i in range(n):                  # w2 = (Phi P)^T = P Phi^T
+        for j in range(n):
+            w2[i, j] = w1[j, i]
+    _sparse_matmul(Phi, w2, w1)         # w1 = Phi P Phi^T
+    for i in range(n):
+        for j in range(i, n):
+            qd = 0.5 * T * (A[i, j] * qc[j] + qc[i] * A[j, i])
+            if i == j:
+                qd += qc[i] * T
+            v = 0.5 * (w1[i, j] + w1[j, i]) + qd
+            P[i, j] = v
+            P[j, i] = v
+
+
+@njit(cache=True)
+def joseph_update(P, H, R, z):
+    """Measurement update in Joseph form; returns (dx, S). P is updated in place."""
+    n = P.shape[0]
+    PHt = P @ H.T
+    S = H @ PHt + R
+    S = 0.5 * (S + S.T)
+    K = np.linalg.solve(S, PHt.T).T
+    dx = K @ z
+    IKH = np.eye(n) - K @ H
+    Pn = IKH @ P @ IKH.T + K @ R @ K.T
+    for i in range(n):
+        for j in range(n):
+            P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
+    return dx, S

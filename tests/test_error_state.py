@@ -1,0 +1,170 @@
+"""The error model against the nonlinear mechanization, and the models as data."""
+
+import numpy as np
+import pytest
+
+from insim import earth, error_state, filter, imu, strapdown, units
+from insim.rotations import euler_to_dcm, quat_to_dcm, skew, small_angle_error
+from insim.scenario import perturb_nav
+from insim.trajectory import SurveyStrips, exact_imu
+
+TUNING = imu.ImuSpec.from_datasheet(
+    dict(bias_deg_per_h=0.1, rw_deg_per_h_per_sqrt_h=0.01, gm_sd_deg_per_h=0.05, gm_tau_s=20.0,
+         arw_deg_per_sqrt_h=0.02, scale_ppm=300),
+    dict(bias_micro_g=100, rw_micro_g_per_sqrt_h=10, vrw_m_per_s_per_sqrt_h=0.03, scale_ppm=300),
+)
+NAV_SD = (0.1,) * 3 + (0.05,) * 3 + (1e-4,) * 3
+
+
+BLOCK_SIZES = dict(
+    pos=[30.0, -20.0, 15.0], vel=[0.5, -0.3, 0.2], att=[2e-4, -3e-4, 5e-4],
+    **{"gyro_bias/random_walk": [10 * units.DEG_PER_H, -20 * units.DEG_PER_H, 15 * units.DEG_PER_H],
+       "gyro_bias/gauss_markov": [10 * units.DEG_PER_H, 20 * units.DEG_PER_H, -15 * units.DEG_PER_H],
+       "accel_bias/random_walk": [1e-3, -2e-3, 1.5e-3],
+       "gyro_scale/constant": [2e-3, -3e-3, 1e-3], "accel_scale/constant": [2e-3, -1e-3, 3e-3]})
+
+
+@pytest.fixture(scope="module")
+def flight():
+    tr = SurveyStrips(duration_s=400.0, lead_in_s=20.0, strip_length_m=3000.0)
+    return tr, exact_imu(tr, 250.0)
+
+
+def _model(name="m15"):
+    return error_state.build_model(name, error_state.PAPER_MODELS[name], TUNING, NAV_SD, 0.02)
+
+
+def _nav_error(nav_est, nav_ref):
+    dr = earth.lla_difference_ned(nav_est[:3], nav_ref[:3])
+    phi = small_angle_error(quat_to_dcm(nav_est[6:]), quat_to_dcm(nav_ref[6:]))
+    return np.concatenate([dr, nav_est[3:6] - nav_ref[3:6], phi])
+
+
+def _phases(flight):
+    tr, truth = flight
+    straight = tr.strip_times[0][0] + 20.0
+    turn = tr.strip_times[0][1] + 3.0  # rolling into the turn: roll rate and bank change
+    return {"straight": straight, "turn": turn}
+
+
+@pytest.mark.parametrize("phase", ["straight", "turn"])
+@pytest.mark.parametrize("cov_every", [1, 25])
+@pytest.mark.parametrize("block, size", list(BLOCK_SIZES.items()))
+def test_phi_against_nonlinear_mechanization(flight, phase, cov_every, block, size):
+    """Perturb one block, mechanize 1 s both ways, compare the change of the error with
+    (Phi - I) dx0: relative agreement better than 1 % (issue 3)."""
+    assert jacobian_disagreement(flight, phase, cov_every, block, size) < 0.01
+
+
+def jacobian_disagreement(flight, phase, cov_every, block, size):
+    """Relative disagreement |change_nl - (Phi - I) dx0| / |(Phi - I) dx0| over 1 s."""
+    tr, truth = flight
+    model = _model()
+    k0 = int(round((_phases(flight)[phase] - truth.time[0]) / truth.dt))
+    k1 = k0 + 250
+    dth, dv = truth.dtheta[k0:k1].copy(), truth.dv[k0:k1].copy()
+    nav_ref0 = strapdown.pack(truth.lla[k0], truth.vel_n[k0], euler_to_dcm(truth.rph[k0]))
+    dx0 = np.zeros(model.n_states)
+    nav_err0 = np.zeros(9)
+    size = np.asarray(size)
+    if block in ("pos", "vel", "att"):
+        s = {"pos": error_state.POS, "vel": error_state.VEL, "att": error_state.ATT}[block]
+        dx0[s] = size
+        nav_err0[s] = size
+    else:
+        q, p = block.split("/")
+        dx0[model.slice(q, p)] = size
+        # the sensor error is truth minus estimate: the compensated increments carry it
+        if q == "gyro_bias":
+            tau = TUNING.gyro.gm_tau if p == "gauss_markov" else np.inf
+            decay = np.exp(-(np.arange(250) + 1) * truth.dt / tau)[:, None]
+            dth += size * decay * truth.dt
+        elif q == "accel_bias":
+            dv += size * truth.dt
+        elif q == "gyro_scale":
+            dth += dth * size
+        elif q == "accel_scale":
+            dv += dv * size
+    nav_est0 = perturb_nav(truth.lla[k0], truth.vel_n[k0], euler_to_dcm(truth.rph[k0]), nav_err0)
+    ref = strapdown.mechanize(nav_ref0[:3], nav_ref0[3:6], quat_to_dcm(nav_ref0[6:]),
+                              truth.dtheta[k0:k1], truth.dv[k0:k1], truth.dt)
+    est = strapdown.mechanize(nav_est0[:3], nav_est0[3:6], quat_to_dcm(nav_est0[6:]), dth, dv, truth.dt)
+    x_nl = _nav_error(np.concatenate([est.lla[-1], est.vel_n[-1], est.q_bn[-1]]),
+                      np.concatenate([ref.lla[-1], ref.vel_n[-1], ref.q_bn[-1]]))
+    Phi = filter.transition_matrix(model, nav_ref0, truth.dtheta[k0:k1], truth.dv[k0:k1],
+                                   truth.dt, cov_every=cov_every)
+    x_lin = Phi @ dx0
+    change_nl = x_nl - dx0[:9]
+    change_lin = x_lin[:9] - dx0[:9]
+    scale = np.array([1.0] * 3 + [1.0] * 3 + [earth.A] * 3)  # attitude in metres of arc
+    return np.linalg.norm((change_nl - change_lin) * scale) / np.linalg.norm(change_lin * scale)
+
+
+def test_measurement_jacobian_against_finite_difference(flight):
+    """z = D (p_ant_pred - p_ant_meas): H columns for position, attitude and lever arm."""
+    tr, truth = flight
+    k = int(round((_phases(flight)["turn"] - truth.time[0]) / truth.dt))
+    lla, C = truth.lla[k], euler_to_dcm(truth.rph[k])
+    lever = np.array([0.5, 0.3, -1.5])
+    D = 1.0 / earth.ned_to_lla_matrix(lla)
+    p_meas = lla + C @ lever / D   # the true antenna
+
+    def z(nav_err, d_lever):
+        est = perturb_nav(lla, truth.vel_n[k], C, nav_err)
+        lever_est = lever - d_lever  # lever error is truth minus estimate
+        pred = est[:3] + quat_to_dcm(est[6:]) @ lever_est / D
+        return (pred - p_meas) * D
+
+    H_att = skew(C @ lever)
+    for i in range(3):
+        e = np.zeros(9)
+        e[6 + i] = 1e-5
+        np.testing.assert_allclose(z(e, np.zeros(3)), H_att[:, i] * 1e-5, rtol=1e-3, atol=1e-12)
+        e = np.zeros(9)
+        e[i] = 0.5
+        np.testing.assert_allclose(z(e, np.zeros(3)), np.eye(3)[i] * 0.5, rtol=1e-6, atol=1e-9)
+        dl = np.zeros(3)
+        dl[i] = 0.01
+        np.testing.assert_allclose(z(np.zeros(9), dl), -C[:, i] * 0.01, rtol=1e-6, atol=1e-12)
+
+
+def test_paper_models_state_counts_and_layout():
+    sizes = {name: _model(name).n_states for name in error_state.PAPER_MODELS}
+    assert sizes == {"m6": 18, "m12": 24, "m15": 27}
+    m = _model("m15")
+    assert m.slice("gyro_bias", "gauss_markov") == slice(21, 24)
+    assert m.slice("lever_arm") == slice(24, 27)
+    # m15 has a GM block: its RW block carries no lumped GM; m12 lumps it in
+    rw15 = m.blocks[0]
+    rw12 = _model("m12").blocks[0]
+    assert rw15.psd == pytest.approx(TUNING.gyro.rw**2)
+    assert rw12.psd == pytest.approx(TUNING.gyro.rw**2 + 2 * TUNING.gyro.gm_sd**2 / TUNING.gyro.gm_tau)
+
+
+def test_user_composed_model():
+    m = error_state.build_model("mine", [("gyro_bias", "random_walk"), ("accel_bias", "random_walk"),
+                                         ("accel_bias", "gauss_markov")], TUNING, NAV_SD, 0.02)
+    assert m.n_states == 21 and m.has("accel_bias", "gauss_markov")
+
+
+@pytest.mark.parametrize(
+    "blocks, match",
+    [([("gyro_drift", "random_walk")], "unknown block quantity `gyro_drift`"),
+     ([("gyro_bias", "brownian")], "unknown process `brownian`"),
+     ([("gyro_scale", "random_walk")], "supports only the `constant`"),
+     ([("gyro_bias", "random_walk")] * 2, "appears twice")],
+)
+def test_bad_models(blocks, match):
+    with pytest.raises(ValueError, match=match):
+        error_state.build_model("bad", blocks, TUNING, NAV_SD, 0.02)
+
+
+def test_continuous_F_gm_and_coupling_signs():
+    m = _model("m15")
+    C = euler_to_dcm([0.1, 0.05, 1.0])
+    F = error_state.continuous_F(m, np.array([0.5, 1.0, 1000.0]), np.array([50.0, 40.0, 0.0]), C,
+                                 np.array([0.1, 0.2, -9.8]), np.array([0.01, 0.02, 0.03]))
+    gm = m.slice("gyro_bias", "gauss_markov")
+    np.testing.assert_allclose(np.diag(F[gm, gm]), -1 / TUNING.gyro.gm_tau)
+    np.testing.assert_allclose(F[error_state.ATT, m.slice("gyro_bias", "random_walk")], -C)
+    np.testing.assert_allclose(F[error_state.VEL, m.slice("accel_bias", "random_walk")], C)

@@ -1,0 +1,212 @@
+"""Kalman kernels and the loosely-coupled filter: closed forms, consistency, behaviour."""
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from insim import error_state as es
+from insim import filter as F
+from insim import gnss, imu, kalman, metrics
+from insim import scenario as S
+
+MATCHED_IMU = imu.ImuSpec.from_datasheet(
+    dict(bias_deg_per_h=0.1, rw_deg_per_h_per_sqrt_h=0.02, gm_sd_deg_per_h=0.1, gm_tau_s=300,
+         arw_deg_per_sqrt_h=0.02, scale_ppm=300),
+    dict(bias_micro_g=100, rw_micro_g_per_sqrt_h=20, vrw_m_per_s_per_sqrt_h=0.03, scale_ppm=300),
+)
+"""Truth whose processes are exactly m15's (no accelerometer Markov, no misalignment)."""
+
+
+def _spec(duration=600.0, rate=100.0, imu_spec=MATCHED_IMU, **gnss_kw):
+    gnss_kw.setdefault("lever_arm_b", (0.3, 0.1, -1.2))
+    traj = S.TrajectorySpec("survey_strips", (("duration_s", duration),))
+    return S.ScenarioSpec(traj, rate, imu_spec, gnss.GnssSpec(**gnss_kw))
+
+
+def _run(spec, name, seed, run, tuning=None, **kw):
+    sc = S.build(spec, seed, run)
+    model = es.build_model(name, es.PAPER_MODELS[name], tuning or spec.imu, spec.nav_sd,
+                           spec.lever_arm_sd)
+    kw.setdefault("cov_every", max(1, int(spec.imu_rate_hz / 10)))
+    sol = F.run(model, sc.nav0, sc.dtheta, sc.dv, sc.truth.dt, sc.truth.time[0], sc.gnss.time,
+                sc.gnss.lla, sc.gnss.sd_ned, sc.lever_arm_nominal_b, **kw)
+    return sc, sol
+
+
+def test_scalar_kalman_closed_form():
+    P = np.array([[4.0]])
+    dx, S_ = kalman.joseph_update(P, np.array([[1.0]]), np.array([[1.0]]), np.array([2.0]))
+    assert S_[0, 0] == 5.0
+    assert dx[0] == pytest.approx(1.6)            # K z = 4/5 * 2
+    assert P[0, 0] == pytest.approx(0.8)          # (1 - K)^2 4 + K^2 1 = 4 * 1/5
+    # random walk: P <- P + q T
+    A = np.zeros((1, 1))
+    Phi = np.zeros((1, 1))
+    kalman.transition(A, Phi, np.zeros((1, 1)))
+    kalman.propagate(P, Phi, A, np.array([0.5]), 2.0, np.zeros((1, 1)), np.zeros((1, 1)))
+    assert P[0, 0] == pytest.approx(1.8)
+
+
+def test_discretisation_against_van_loan(rng):
+    """Phi and Q_d of the kernels against Van Loan's exact expm (1978): the second-order
+    expansions leave errors of order ||F T||^3 (Phi) and ||F T||^2 (Q_d, relative). Here
+    ||F T|| = 0.02; in the navigation filter at 0.1 s the dynamics (Schuler, Earth rate)
+    make it ~1e-4, so the discretisation error there is negligible."""
+    n = 6
+    Fm = rng.normal(size=(n, n))
+    T = 0.1
+    Fm *= 0.02 / np.linalg.norm(Fm * T, 2)
+    qc = rng.uniform(0.5, 2.0, n)
+    Bm = expm(np.block([[-Fm, np.diag(qc)], [np.zeros((n, n)), Fm.T]]) * T)
+    Phi_exact = Bm[n:, n:].T
+    Qd_exact = Phi_exact @ Bm[:n, n:]
+    np.testing.assert_allclose(Phi_exact, expm(Fm * T), atol=1e-14)   # the identity itself
+    Phi = np.zeros((n, n))
+    kalman.transition(Fm * T, Phi, np.zeros((n, n)))
+    np.testing.assert_allclose(Phi, Phi_exact, atol=0.02**3)
+    P = np.zeros((n, n))
+    kalman.propagate(P, Phi, Fm * T, qc, T, np.zeros((n, n)), np.zeros((n, n)))
+    np.testing.assert_allclose(P, Qd_exact, atol=0.02**2 * np.abs(Qd_exact).max())
+
+
+def test_exact_gauss_markov_variance_matches_filter():
+    """The filter's GM prediction reaches sigma^2 in steady state (truth uses the exact
+    discrete process, so both agree at any propagation interval)."""
+    tau, sd = 50.0, 2.0
+    P = np.array([[0.0]])
+    T = 0.1
+    A = np.array([[-T / tau]])
+    Phi = np.zeros((1, 1))
+    kalman.transition(A, Phi, np.zeros((1, 1)))
+    for _ in range(20000):
+        kalman.propagate(P, Phi, A, np.array([2 * sd**2 / tau]), T, np.zeros((1, 1)), np.zeros((1, 1)))
+    assert P[0, 0] == pytest.approx(sd**2, rel=1e-4)
+
+
+def test_covariance_propagation_rate_is_immaterial():
+    """P at the GNSS epochs with propagation every sample, every 10 and every 100 samples
+    (100 Hz IMU): sigmas agree within 1 %."""
+    spec = _spec(duration=300.0)
+    sig = []
+    for every in (1, 10, 100):
+        _, sol = _run(spec, "m15", 3, 0, cov_every=every)
+        sig.append(sol.sigma)
+    np.testing.assert_allclose(sig[1], sig[0], rtol=0.01)
+    np.testing.assert_allclose(sig[2], sig[0], rtol=0.01)
+
+
+def _consistency(n_runs, duration, rate):
+    spec = _spec(duration=duration, rate=rate)
+    ne, ni = [], []
+    for r in range(n_runs):
+        sc, sol = _run(spec, "m15", 1, r)
+        assert not sol.diverged
+        _, series = metrics.run_metrics(sol, sc)
+        ne.append(series["nees_nav"])
+        ni.append(series["nis"])
+    a_nees, a_nis = np.mean(ne, axis=0), np.mean(ni, axis=0)
+    lo, hi = metrics.chi2_band(n_runs, 9)
+    in_nees = np.mean((a_nees >= lo) & (a_nees <= hi))
+    lo, hi = metrics.chi2_band(n_runs, 3)
+    in_nis = np.mean((a_nis >= lo) & (a_nis <= hi))
+    return in_nees, in_nis
+
+
+def test_matched_model_is_consistent_fast():
+    """Matched m15, 20 seeds x 600 s at 100 Hz: run-averaged navigation ANEES and NIS inside
+    their two-sided 95 % chi-square bands at >= 90 % of GNSS epochs (ideal 95 %; measured
+    97.5 % and 96.2 %)."""
+    in_nees, in_nis = _consistency(20, 600.0, 100.0)
+    assert in_nees >= 0.90
+    assert in_nis >= 0.90
+
+
+@pytest.mark.slow
+def test_matched_model_is_consistent_full():
+    """Issue 3's acceptance test: 50 seeds, 1 h survey flight at 250 Hz, >= 90 % in band."""
+    in_nees, in_nis = _consistency(50, 3600.0, 250.0)
+    assert in_nees >= 0.90
+    assert in_nis >= 0.90
+
+
+def test_m6_is_overconfident_on_a_truth_with_scale_factors():
+    """The paper's finding seen from inside: without scale-factor states the filter's
+    covariance is far too small (time-mean NEES/9 above 3 in every seed) while m12, which
+    models them, stays near 1 (below 2)."""
+    spec = _spec(duration=900.0)
+    for r in range(3):
+        sc, sol6 = _run(spec, "m6", 5, r)
+        row6, _ = metrics.run_metrics(sol6, sc, skip_s=120)
+        sc, sol12 = _run(spec, "m12", 5, r)
+        row12, _ = metrics.run_metrics(sol12, sc, skip_s=120)
+        assert row6["nees_nav"] > 3.0
+        assert row12["nees_nav"] < 2.0
+        assert row12["pos_rms_m"] < row6["pos_rms_m"]
+
+
+def test_zero_errors_reproduce_the_truth():
+    spec = S.ScenarioSpec(S.TrajectorySpec("survey_strips", (("duration_s", 1800.0),)), 250.0,
+                          imu.ImuSpec(), gnss.GnssSpec(rate_hz=0.0), nav_sd=(0.0,) * 9,
+                          lever_arm_sd=0.0)
+    sc, sol = _run(spec, "m6", 0, 0, tuning=MATCHED_IMU)
+    err = metrics.errors(sol, sc)
+    assert np.abs(err.nav[:, :3]).max() < 5e-3
+    assert len(sol.time) == 1801 and np.all(np.diff(sol.sigma[:, 0]) >= 0)
+
+
+def test_outage_grows_and_update_shrinks_uncertainty():
+    spec = _spec(duration=600.0, outages=[(300.0, 360.0)])
+    sc, sol = _run(spec, "m12", 2, 0)
+    t = sol.gnss_time - sc.truth.time[0]
+    assert not np.any((t >= 300) & (t < 360))
+    rec_t = sol.time - sc.truth.time[0]
+    s_before = sol.sigma[np.searchsorted(rec_t, 299.5), 0]
+    s_after = sol.sigma[np.searchsorted(rec_t, 360.0), 0]
+    assert s_after < s_before * 1.5
+    row, _ = metrics.run_metrics(sol, sc, skip_s=100)
+    assert row["pos_rms_m"] < 0.2
+
+
+def test_epochs_between_imu_samples_are_split():
+    """GNSS epochs 4.3 ms after the IMU samples: the split interval keeps the filter
+    consistent (NIS mean within 0.75..1.33 over 5 runs) and accurate."""
+    spec = _spec(duration=400.0, offset_s=0.0043)
+    nis = []
+    for r in range(5):
+        sc, sol = _run(spec, "m15", 9, r)
+        assert not sol.diverged
+        assert np.allclose((sol.gnss_time - sc.truth.time[0]) % 1.0, 0.0043)
+        nis.append(np.nanmean(metrics.nis(sol)) / 3)
+    assert 0.75 < np.mean(nis) < 1.33
+
+
+def test_divergence_is_flagged_not_raised():
+    spec = _spec(duration=120.0)
+    sc = S.build(spec, 0, 0)
+    lla = sc.gnss.lla.copy()
+    lla[50:, 0] += 0.01  # 60 km jump
+    model = es.build_model("m6", es.PAPER_MODELS["m6"], spec.imu, spec.nav_sd, 0.02)
+    sol = F.run(model, sc.nav0, sc.dtheta, sc.dv, sc.truth.dt, sc.truth.time[0], sc.gnss.time,
+                lla, sc.gnss.sd_ned, sc.lever_arm_nominal_b)
+    assert sol.diverged and 0 < sol.n_records < len(sol.time)
+    row, _ = metrics.run_metrics(sol, sc)
+    assert row["diverged"] and np.isfinite(row["pos_rms_m"])
+
+
+def test_covariance_stays_symmetric_positive_definite():
+    sc, sol = _run(_spec(duration=300.0), "m15", 4, 0)
+    P = sol.P
+    np.testing.assert_array_equal(P, np.swapaxes(P, -1, -2))
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+
+
+def test_solution_accessors():
+    sc, sol = _run(_spec(duration=120.0), "m15", 4, 1)
+    total = sol.estimate("gyro_bias")
+    np.testing.assert_allclose(total, sol.estimate("gyro_bias", "random_walk")
+                               + sol.estimate("gyro_bias", "gauss_markov"))
+    with pytest.raises(KeyError, match="no accel_gm"):
+        sol.estimate("accel_gm")
+    with pytest.raises(ValueError, match="`cov_every`"):
+        F.run(sol.model, sc.nav0, sc.dtheta, sc.dv, 0.01, 0.0, [], np.zeros((0, 3)),
+              np.zeros((0, 3)), np.zeros(3), cov_every=0)
