@@ -26,7 +26,6 @@ from numba import njit
 
 from . import kalman
 from .error_state import (
-    P_GAUSS_MARKOV,
     Q_ACCEL_BIAS,
     Q_ACCEL_SCALE,
     Q_GYRO_BIAS,
@@ -103,8 +102,10 @@ def _kernel(nav0, dth_m, dv_m, dt, t0, g_t, g_lla, g_sd, rec_idx, blk_off, blk_q
             h = frac - frac_done
             if h > 1e-12:
                 for i in range(3):
-                    dth[i] = (dth_m[k, i] * h - comp[Q_GYRO_BIAS, i] * dt * h) / (1.0 + comp[Q_GYRO_SCALE, i])
-                    dvc[i] = (dv_m[k, i] * h - comp[Q_ACCEL_BIAS, i] * dt * h) / (1.0 + comp[Q_ACCEL_SCALE, i])
+                    dth[i] = ((dth_m[k, i] - comp[Q_GYRO_BIAS, i] * dt) * h
+                              / (1.0 + comp[Q_GYRO_SCALE, i]))
+                    dvc[i] = ((dv_m[k, i] - comp[Q_ACCEL_BIAS, i] * dt) * h
+                              / (1.0 + comp[Q_ACCEL_SCALE, i]))
                 if first:
                     dth_prev[:] = dth
                     dv_prev[:] = dvc
@@ -337,5 +338,4 @@ def transition_matrix(model: FilterModel, nav0, dtheta, dv, dt: float, cov_every
     return Phi_total
 
 
-__all__ = ["transition_matrix", "Solution", "run", "P_GAUSS_MARKOV", "Q_ACCEL_BIAS", "Q_ACCEL_SCALE", "Q_GYRO_BIAS",
-           "Q_GYRO_SCALE"]
+__all__ = ["Solution", "run", "transition_matrix"]

@@ -1,0 +1,200 @@
+"""Figures: matplotlib's object API only (no pyplot state leaks between figures).
+
+Every function returns a :class:`matplotlib.figure.Figure`; :func:`save` writes PNG and PDF.
+:func:`study_figures` draws the standard set of a Monte Carlo study from its stored results.
+Units on every axis; one colour per model throughout.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from . import earth, units
+
+MODEL_COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
+STYLE = {"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}
+
+
+def _figure(nrows=1, ncols=1, height=2.2, width=7.0, sharex=True):
+    import matplotlib
+
+    with matplotlib.rc_context(STYLE):
+        fig = Figure(figsize=(width, height * nrows), layout="constrained")
+        axes = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False)
+    for ax in axes.ravel():
+        ax.grid(True, alpha=0.3)
+        ax.tick_params(labelsize=8)
+    return fig, axes
+
+
+def save(fig: Figure, path: Path, pdf: bool = True) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path.with_suffix(".png"), dpi=150)
+    if pdf:
+        fig.savefig(path.with_suffix(".pdf"))
+
+
+def trajectory_figure(t: np.ndarray, lla: np.ndarray, title: str = "Survey flight") -> Figure:
+    """Ground track (north/east, km, coloured by time) and height (paper Fig. 1)."""
+    ned = earth.lla_difference_ned(lla, lla[0])
+    fig, ax = _figure(1, 2, height=3.4, width=8.0, sharex=False)
+    n = len(lla)
+    sc = ax[0, 0].scatter(ned[:, 1] / 1e3, ned[:, 0] / 1e3, c=np.arange(n) / max(n - 1, 1),
+                          s=1.0, cmap="viridis")
+    ax[0, 0].set_xlabel("east [km]")
+    ax[0, 0].set_ylabel("north [km]")
+    ax[0, 0].set_aspect("equal", adjustable="datalim")
+    ax[0, 0].set_title(title)
+    fig.colorbar(sc, ax=ax[0, 0], label="fraction of flight")
+    ax[0, 1].plot(t, lla[:, 2], lw=0.8)
+    ax[0, 1].set_xlabel("time [s]")
+    ax[0, 1].set_ylabel("height [m]")
+    return fig
+
+
+def components_figure(t, series: dict, ylabel: str, title: str, sigma: dict | None = None,
+                      truth: dict | None = None, labels=("north", "east", "down"),
+                      scale: float = 1.0) -> Figure:
+    """Three stacked panels (one per axis) of one quantity for several models.
+
+    ``series``, ``sigma`` and ``truth`` map a label (a model) to (m, 3) arrays; sigma draws a
+    +-1 sigma band (dashed), truth a black dotted line. Values are multiplied by ``scale``.
+    """
+    fig, ax = _figure(3, 1)
+    for i in range(3):
+        a = ax[i, 0]
+        for j, (name, y) in enumerate(series.items()):
+            c = MODEL_COLORS[j % len(MODEL_COLORS)]
+            a.plot(t, y[:, i] * scale, lw=0.7, color=c, label=name)
+            if sigma and name in sigma:
+                s = sigma[name][:, i] * scale
+                a.plot(t, s, lw=0.6, ls="--", color=c)
+                a.plot(t, -s, lw=0.6, ls="--", color=c)
+            if truth and name in truth:
+                a.plot(t, truth[name][:, i] * scale, lw=0.9, ls=":", color="k",
+                       label="truth" if j == 0 else None)
+        a.set_ylabel(f"{labels[i]}\n{ylabel}")
+    ax[-1, 0].set_xlabel("time [s]")
+    ax[0, 0].set_title(title)
+    ax[0, 0].legend(loc="upper right", fontsize=7, ncol=4)
+    return fig
+
+
+def nees_figure(nees_df, title="Navigation consistency (run-averaged NEES / 9)") -> Figure:
+    """ANEES per epoch for each model with its two-sided 95 % chi-square band."""
+    fig, ax = _figure(1, 1, height=3.0)
+    a = ax[0, 0]
+    for j, (name, g) in enumerate(nees_df.groupby("model", sort=False)):
+        c = MODEL_COLORS[j % len(MODEL_COLORS)]
+        a.semilogy(g["t_s"], g["anees_nav"], lw=0.7, color=c, label=name)
+    g0 = nees_df.iloc[0]
+    a.axhspan(g0["lo95"], g0["hi95"], color="0.8", alpha=0.6,
+              label=f"95 % band ({int(g0['n_runs'])} runs)")
+    a.axhline(1.0, color="k", lw=0.6)
+    a.set_xlabel("time [s]")
+    a.set_ylabel("ANEES (ideal 1)")
+    a.set_title(title)
+    a.legend(fontsize=7)
+    return fig
+
+
+def distribution_figure(runs, metrics_units: dict, title="Errors over the Monte Carlo runs") -> Figure:
+    """Box plots per model of per-run metrics (one panel per metric)."""
+    names = list(dict.fromkeys(runs["model"]))
+    ok = runs[~runs["diverged"].astype(bool)]
+    fig, ax = _figure(1, len(metrics_units), height=3.0, width=2.2 * len(metrics_units), sharex=False)
+    for i, (col, label) in enumerate(metrics_units.items()):
+        a = ax[0, i]
+        data = [ok.loc[ok.model == n, col].to_numpy(float) for n in names]
+        bp = a.boxplot(data, patch_artist=True, widths=0.6)
+        a.set_xticks(range(1, len(names) + 1), names)
+        for j, patch in enumerate(bp["boxes"]):
+            patch.set_facecolor(MODEL_COLORS[j % len(MODEL_COLORS)])
+            patch.set_alpha(0.5)
+        a.set_ylabel(label)
+    fig.suptitle(title)
+    return fig
+
+
+DIST_METRICS = {"pos_rms_m": "position RMS [m]", "vel_rms_mps": "velocity RMS [m/s]",
+                "roll_rms_deg": "roll RMS [deg]", "heading_rms_deg": "heading RMS [deg]",
+                "nees_nav": "mean NEES / 9"}
+
+
+def model_figures(results: dict, run: int, models, out_dir: Path, per_model: bool = False) -> list[Path]:
+    """Per-epoch figures of one run: innovations, residuals, position and attitude errors
+    with filter sigmas, estimated versus true gyro drift and accelerometer bias, and the
+    filter sigmas (paper Figs. 2-21). Models overlaid, or one figure per model."""
+    groups = [[m] for m in models] if per_model else [list(models)]
+    written = []
+    for group in groups:
+        res = {m: results[(m, run)]["series"] for m in group}
+        if not all("nav_err" in s for s in res.values()):
+            continue
+        tag = group[0] if per_model else "models"
+        t = next(iter(res.values()))["t_s"]
+        tg = next(iter(res.values()))["gnss_t_s"]
+        specs = []
+        if len(tg):
+            specs += [
+                ("innovations", tg, {m: s["innovation"] for m, s in res.items()}, "[m]",
+                 "GNSS innovations with +-sqrt(S)", {m: s["innovation_sd"] for m, s in res.items()}, None, 1.0),
+                ("residuals", tg, {m: s["residual"] for m, s in res.items()}, "[m]",
+                 "Post-update measurement residuals", None, None, 1.0),
+            ]
+        specs += [
+            ("position_error", t, {m: s["nav_err"][:, 0:3] for m, s in res.items()}, "[m]",
+             "Position error against truth with +-1 sigma", {m: s["sigma"][:, 0:3] for m, s in res.items()},
+             None, 1.0),
+            ("velocity_error", t, {m: s["nav_err"][:, 3:6] for m, s in res.items()}, "[m/s]",
+             "Velocity error against truth with +-1 sigma", {m: s["sigma"][:, 3:6] for m, s in res.items()},
+             None, 1.0),
+            ("attitude_error", t, {m: s["rph_err"] for m, s in res.items()}, "[deg]",
+             "Attitude error against truth with +-1 sigma", {m: s["rph_sigma"] for m, s in res.items()},
+             None, 1 / units.DEG),
+            ("position_sigma", t, {m: s["sigma"][:, 0:3] for m, s in res.items()}, "[m]",
+             "Filter standard deviation of position", None, None, 1.0),
+            ("attitude_sigma", t, {m: s["rph_sigma"] for m, s in res.items()}, "[deg]",
+             "Filter standard deviation of attitude", None, None, 1 / units.DEG),
+            ("gyro_drift", t, {m: s["est_gyro_bias"] for m, s in res.items()}, "[deg/h]",
+             "Estimated (solid) and true (dotted) gyro drift",
+             None, {m: s["true_gyro_bias"] for m, s in res.items()}, 1 / units.DEG_PER_H),
+            ("accel_bias", t, {m: s["est_accel_bias"] for m, s in res.items()}, "[micro-g]",
+             "Estimated (solid) and true (dotted) accelerometer bias",
+             None, {m: s["true_accel_bias"] for m, s in res.items()}, 1 / units.MICRO_G),
+        ]
+        for name, tt, series, ylabel, title, sigma, truth, scale in specs:
+            labels = ("roll", "pitch", "heading") if "attitude" in name else (
+                ("x", "y", "z") if name in ("gyro_drift", "accel_bias") else ("north", "east", "down"))
+            fig = components_figure(tt, series, ylabel, f"{title} (run {run})", sigma=sigma,
+                                    truth=truth, labels=labels, scale=scale)
+            path = Path(out_dir) / f"{name}_{tag}"
+            save(fig, path)
+            written.append(path.with_suffix(".png"))
+    return written
+
+
+def study_figures(spec, tables: dict, out_dir: Path) -> list[Path]:
+    """The standard figures of a study into ``out_dir``."""
+    from .scenario import truth_for
+
+    out_dir = Path(out_dir)
+    written = []
+    _, truth = truth_for(spec.scenario)
+    step = max(1, int(round(spec.scenario.imu_rate_hz)))
+    fig = trajectory_figure(truth.time[::step] - truth.time[0], truth.lla[::step])
+    save(fig, out_dir / "trajectory")
+    written.append(out_dir / "trajectory.png")
+    if len(tables["nees"]):
+        save(nees_figure(tables["nees"]), out_dir / "nees")
+        written.append(out_dir / "nees.png")
+    if spec.seeds > 1:
+        save(distribution_figure(tables["runs"], DIST_METRICS), out_dir / "distributions")
+        written.append(out_dir / "distributions.png")
+    for run in range(min(spec.figure_runs, spec.seeds)):
+        written += model_figures(tables["results"], run, list(spec.models), out_dir)
+    return written

@@ -1,0 +1,104 @@
+"""Human-readable tables: the console summary, the paper's accuracy table and Table 1.
+
+Reads the study tables (pandas DataFrames from :mod:`insim.montecarlo`); writes Markdown and
+CSV. Units are converted only here (cm, cm/s, deg).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .error_state import QUANTITIES
+
+ACCURACY_ROWS = [
+    # label, runs.csv column, scale, unit
+    ("position RMS error", "pos_rms_m", 100.0, "cm"),
+    ("position filter sd", "pos_sd_m", 100.0, "cm"),
+    ("velocity RMS error", "vel_rms_mps", 100.0, "cm/s"),
+    ("velocity filter sd", "vel_sd_mps", 100.0, "cm/s"),
+    ("roll RMS error", "roll_rms_deg", 1.0, "deg"),
+    ("pitch RMS error", "pitch_rms_deg", 1.0, "deg"),
+    ("roll filter sd", "roll_sd_deg", 1.0, "deg"),
+    ("heading RMS error", "heading_rms_deg", 1.0, "deg"),
+    ("heading filter sd", "heading_sd_deg", 1.0, "deg"),
+    ("mean NEES / 9", "nees_nav", 1.0, "-"),
+    ("mean NIS / 3", "nis", 1.0, "-"),
+]
+
+
+def _fmt(v: float, unit: str) -> str:
+    if not np.isfinite(v):
+        return "n/a"
+    if unit == "deg":
+        return f"{v:.4f}"
+    return f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
+
+
+def accuracy_table(summary: pd.DataFrame) -> pd.DataFrame:
+    """Per model: mean over runs with its 95 % interval, in the paper's units."""
+    rows = []
+    for label, col, scale, unit in ACCURACY_ROWS:
+        if f"{col}_mean" not in summary:
+            continue
+        row = {"quantity": label, "unit": unit}
+        for _, s in summary.iterrows():
+            m, lo, hi = (s[f"{col}_{k}"] * scale for k in ("mean", "ci95_lo", "ci95_hi"))
+            row[s["model"]] = f"{_fmt(m, unit)} [{_fmt(lo, unit)}, {_fmt(hi, unit)}]"
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def table1(models: dict) -> pd.DataFrame:
+    """The paper's Table 1 for the configured models: which error blocks each one has."""
+    keys = []
+    for m in models.values():
+        for b in m.blocks:
+            if b.key not in keys:
+                keys.append(b.key)
+    keys.sort(key=lambda k: (QUANTITIES.index(k.split("/")[0]), k))
+    rows = []
+    for k in keys:
+        rows.append({"error block (3 states)": k,
+                     **{name: ("yes" if any(b.key == k for b in m.blocks) else "")
+                        for name, m in models.items()}})
+    rows.append({"error block (3 states)": "total states (incl. 9 navigation)",
+                 **{name: str(m.n_states) for name, m in models.items()}})
+    return pd.DataFrame(rows)
+
+
+def compare_lines(compare: pd.DataFrame, metrics=("pos_rms_m", "heading_rms_deg")) -> list[str]:
+    out = []
+    for _, r in compare[compare.metric.isin(metrics)].iterrows():
+        out.append(f"  {r.model_a} - {r.model_b} {r.metric}: {r.mean_diff:+.4g} "
+                   f"[{r.ci95_lo:+.4g}, {r.ci95_hi:+.4g}] ({100 * r.rel_diff:+.1f} %), "
+                   f"p = {r.p_value:.2g} (paired t), n = {r.n_pairs}")
+    return out
+
+
+def console_summary(spec, tables: dict, out_dir: Path) -> str:
+    acc = accuracy_table(tables["summary"])
+    s = tables["summary"]
+    lines = [f"insim {spec.name}: {spec.seeds} runs x {len(spec.models)} models -> {out_dir}",
+             "diverged: " + ", ".join(f"{r.model} {r.n_diverged}/{r.n_runs}" for r in s.itertuples()),
+             "", markdown(acc)]
+    if len(tables["compare"]):
+        lines += ["", "paired differences (a - b), 95 % CI:"] + compare_lines(tables["compare"])
+    nees = tables["nees"]
+    if len(nees):
+        inside = nees.assign(ok=(nees.anees_nav >= nees.lo95) & (nees.anees_nav <= nees.hi95))
+        frac = inside.groupby("model", sort=False)["ok"].mean()
+        lines += ["", "epochs with ANEES inside its 95 % band: "
+                  + ", ".join(f"{m} {100 * v:.0f} %" for m, v in frac.items())]
+    return "\n".join(lines)
+
+
+def markdown(df: pd.DataFrame) -> str:
+    """A GitHub Markdown table (no extra dependency)."""
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    for _, r in df.iterrows():
+        lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    return "\n".join(lines) + "\n"

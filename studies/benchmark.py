@@ -1,0 +1,86 @@
+"""Speed benchmark of the simulator and the filter (issues 2 and 3).
+
+Reports medians of several runs, after a warm-up run that compiles the numba kernels:
+
+* truth + exact IMU increments for the survey flight (trajectory build included);
+* free-inertial strapdown over the same increments;
+* IMU error simulation (the tactical preset's processes);
+* each filter model (m6, m12, m15) on one scenario: microseconds per IMU sample per model,
+  split into the mechanization share and the rest (covariance propagation, updates).
+
+Usage: ``python studies/benchmark.py [duration_s=3600] [rate_hz=250] [repeats=5]``.
+It prints a Markdown table and writes nothing.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from insim import error_state, filter, gnss, imu, rotations, scenario, strapdown
+from insim.trajectory import SurveyStrips, exact_imu
+
+TACTICAL = imu.ImuSpec.from_datasheet(
+    dict(bias_deg_per_h=0.1, rw_deg_per_h_per_sqrt_h=0.01, gm_sd_deg_per_h=0.05, gm_tau_s=600,
+         arw_deg_per_sqrt_h=0.02, scale_ppm=300),
+    dict(bias_micro_g=100, rw_micro_g_per_sqrt_h=10, vrw_m_per_s_per_sqrt_h=0.03, scale_ppm=300),
+)
+
+
+def _median(fn, repeats):
+    fn()  # warm-up (numba compilation, caches)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), min(times), max(times)
+
+
+def main(duration_s: float = 3600.0, rate_hz: float = 250.0, repeats: int = 5) -> None:
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}; one core; "
+          f"{duration_s:.0f} s at {rate_hz:.0f} Hz; median (min-max) of {repeats} runs\n")
+    rows = []
+
+    def truth():
+        return exact_imu(SurveyStrips(duration_s=duration_s), rate_hz)
+
+    rows.append(("truth + exact IMU (incl. trajectory)", *_median(truth, repeats)))
+    tr = truth()
+    C0 = rotations.euler_to_dcm(tr.rph[0])
+    rows.append(("strapdown (free inertial)", *_median(
+        lambda: strapdown.mechanize(tr.lla[0], tr.vel_n[0], C0, tr.dtheta, tr.dv, tr.dt), repeats)))
+    rng = np.random.default_rng(0)
+    rows.append(("IMU errors (tactical)", *_median(
+        lambda: imu.simulate(tr.dtheta, tr.dv, TACTICAL, tr.dt, rng), repeats)))
+    spec = scenario.ScenarioSpec(
+        scenario.TrajectorySpec("survey_strips", (("duration_s", duration_s),)), rate_hz, TACTICAL,
+        gnss.GnssSpec(lever_arm_b=(0.3, 0.1, -1.2)))
+    sc = scenario.build(spec, 0, 0)
+    n = len(sc.dtheta)
+    print("| step | median s | min s | max s | us per IMU sample |")
+    print("|---|---|---|---|---|")
+    for name, med, lo, hi in rows:
+        print(f"| {name} | {med:.3f} | {lo:.3f} | {hi:.3f} | {med / n * 1e6:.3f} |")
+    for name in ("m6", "m12", "m15"):
+        model = error_state.build_model(name, error_state.PAPER_MODELS[name], TACTICAL, spec.nav_sd,
+                                        spec.lever_arm_sd)
+        for every, label in ((int(rate_hz / 10), "P at 10 Hz"), (1, "P every sample")):
+            def run(model=model, every=every):
+                return filter.run(model, sc.nav0, sc.dtheta, sc.dv, sc.truth.dt, sc.truth.time[0],
+                                  sc.gnss.time, sc.gnss.lla, sc.gnss.sd_ned, sc.lever_arm_nominal_b,
+                                  cov_every=every)
+            med, lo, hi = _median(run, repeats)
+            print(f"| filter {name} ({model.n_states} states, {label}) | {med:.3f} | {lo:.3f} | "
+                  f"{hi:.3f} | {med / n * 1e6:.3f} |")
+
+
+if __name__ == "__main__":
+    kw = dict(a.split("=", 1) for a in sys.argv[1:])
+    main(float(kw.get("duration_s", 3600)), float(kw.get("rate_hz", 250)), int(kw.get("repeats", 5)))
