@@ -275,7 +275,8 @@ def validate(cfg: Any) -> StudySpec:
            "gnss.lever_arm_m", "must be three numbers (body forward, right, down; m)")
     outages = []
     for i, o in enumerate(g.outages):
-        _check(len(o) == 2 and 0 <= o[0] < o[1], f"gnss.outages[{i}]", "must be [start_s, end_s] with start < end")
+        _check(len(o) == 2 and 0 <= o[0] < o[1], f"gnss.outages[{i}]",
+               "must be [start_s, end_s] with start < end")
         outages.append((float(o[0]), float(o[1])))
     gnss_spec = GnssSpec(rate_hz=float(g.rate_hz), sd_ned=(g.sd_n_m, g.sd_e_m, g.sd_d_m),
                          gm_sd_ned=(g.gm_sd_n_m, g.gm_sd_e_m, g.gm_sd_d_m), gm_tau_s=g.gm_tau_s,

@@ -86,8 +86,20 @@ def errors(solution, scenario) -> Errors:
 
 
 def nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """NEES ``e^T P^-1 e`` (m,) for errors (m, k) and covariances (m, k, k) by Cholesky."""
-    L = np.linalg.cholesky(P)
+    """NEES ``e^T P^-1 e`` (m,) for errors (m, k) and covariances (m, k, k) by Cholesky.
+
+    NaN where P is not positive definite (e.g. a zero initial covariance at t = 0)."""
+    try:
+        L = np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        out = np.full(len(err), np.nan)
+        for i in range(len(err)):
+            try:
+                Li = np.linalg.cholesky(P[i])
+            except np.linalg.LinAlgError:
+                continue
+            out[i] = np.sum(np.linalg.solve(Li, err[i]) ** 2)
+        return out
     y = np.linalg.solve(L, err[..., None])[..., 0]
     return np.sum(y**2, axis=-1)
 

@@ -142,7 +142,8 @@ def model_figures(results: dict, run: int, models, out_dir: Path, per_model: boo
         if len(tg):
             specs += [
                 ("innovations", tg, {m: s["innovation"] for m, s in res.items()}, "[m]",
-                 "GNSS innovations with +-sqrt(S)", {m: s["innovation_sd"] for m, s in res.items()}, None, 1.0),
+                 "GNSS innovations with +-sqrt(S)",
+                 {m: s["innovation_sd"] for m, s in res.items()}, None, 1.0),
                 ("residuals", tg, {m: s["residual"] for m, s in res.items()}, "[m]",
                  "Post-update measurement residuals", None, None, 1.0),
             ]
