@@ -10,7 +10,7 @@ Nothing here imports Hydra: the CLI and the studies pass an OmegaConf object or 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
 from typing import Any
 
 from omegaconf import MISSING, DictConfig, OmegaConf
@@ -18,7 +18,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from . import error_state, units
 from .gnss import GnssSpec
-from .imu import ImuSpec
+from .imu import DATASHEET_KEYS, ImuSpec
 from .scenario import ScenarioSpec, TrajectorySpec
 
 
@@ -48,28 +48,16 @@ class TrajectoryConf:
     path: str | None = None
 
 
-@dataclass
-class GyroConf:
-    bias_deg_per_h: float = 0.0
-    rw_deg_per_h_per_sqrt_h: float = 0.0
-    gm_sd_deg_per_h: float = 0.0
-    gm_tau_s: float = 3600.0
-    scale_ppm: float = 0.0
-    arw_deg_per_sqrt_h: float = 0.0
-    misalign_arcsec: float = 0.0
-    quantum_arcsec: float = 0.0
+def _sensor_schema(kind: str):
+    """Schema of a triad's datasheet keys, derived from :data:`insim.imu.DATASHEET_KEYS`."""
+    defaults = {"gm_tau_s": 3600.0}
+    return make_dataclass(f"{kind.capitalize()}Conf",
+                          [(k, float, field(default=defaults.get(k, 0.0)))
+                           for k, _ in DATASHEET_KEYS[kind].values()])
 
 
-@dataclass
-class AccelConf:
-    bias_micro_g: float = 0.0
-    rw_micro_g_per_sqrt_h: float = 0.0
-    gm_sd_micro_g: float = 0.0
-    gm_tau_s: float = 3600.0
-    scale_ppm: float = 0.0
-    vrw_m_per_s_per_sqrt_h: float = 0.0
-    misalign_arcsec: float = 0.0
-    quantum_m_per_s: float = 0.0
+GyroConf = _sensor_schema("gyro")
+AccelConf = _sensor_schema("accel")
 
 
 @dataclass

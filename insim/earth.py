@@ -11,7 +11,10 @@ References
        Systems*, 2nd ed. (2013), secs. 2.4.2, 2.4.7 and 5.4.
 """
 
+import math
+
 import numpy as np
+from numba import vectorize
 
 A = 6378137.0
 """Semi-major axis in m [1]_."""
@@ -35,60 +38,53 @@ M_RATIO = OMEGA_E**2 * A**2 * B / GM
 """The ratio m = omega^2 a^2 b / GM of the free-air correction [1]_."""
 
 
+@vectorize(["f8(f8)"], cache=True)
+def meridian_radius(lat):
+    """Meridian radius of curvature R_M = a(1-e^2)/(1-e^2 sin^2 L)^1.5 in m [2]_ (eq. 2.105).
+
+    A numba ufunc: vectorised from numpy, and callable on scalars inside compiled kernels."""
+    s = math.sin(lat)
+    w = 1.0 - E2 * s * s
+    return A * (1.0 - E2) / (w * math.sqrt(w))
+
+
+@vectorize(["f8(f8)"], cache=True)
+def prime_vertical_radius(lat):
+    """Prime-vertical radius of curvature R_N = a/sqrt(1-e^2 sin^2 L) in m [2]_ (eq. 2.106)."""
+    s = math.sin(lat)
+    return A / math.sqrt(1.0 - E2 * s * s)
+
+
 def radii(lat):
-    """Meridian and prime-vertical radii of curvature.
-
-    Parameters
-    ----------
-    lat : array_like
-        Geodetic latitude in rad.
-
-    Returns
-    -------
-    R_M, R_N : ndarray
-        Meridian radius a(1-e^2)/(1-e^2 sin^2 L)^1.5 and prime-vertical radius
-        a/sqrt(1-e^2 sin^2 L), in m [2]_ (eqs. 2.105-2.106).
-    """
-    s2 = np.sin(lat) ** 2
-    w = 1.0 - E2 * s2
-    R_N = A / np.sqrt(w)
-    R_M = A * (1.0 - E2) / w**1.5
-    return R_M, R_N
+    """Meridian and prime-vertical radii ``(R_M, R_N)`` in m of latitudes ``lat`` (rad)."""
+    return meridian_radius(lat), prime_vertical_radius(lat)
 
 
-def somigliana(lat, a=A, b=B, gamma_e=GAMMA_E, gamma_p=GAMMA_P):
+@vectorize(["f8(f8,f8,f8,f8,f8)"], cache=True)
+def somigliana(lat, a, b, gamma_e, gamma_p):
     """Normal gravity on the ellipsoid surface, Somigliana's closed formula [1]_ (eq. 4-1).
 
-    ``gamma = gamma_e (1 + k sin^2 L) / sqrt(1 - e^2 sin^2 L)``, ``k = b gamma_p/(a gamma_e) - 1``.
-    The defaults are WGS84; other ellipsoids (GRS80, for a known-answer test) by argument.
+    ``gamma = gamma_e (1 + k sin^2 L) / sqrt(1 - e^2 sin^2 L)``, ``k = b gamma_p/(a gamma_e) - 1``
+    for an ellipsoid (a, b) with equatorial and polar normal gravity (WGS84 in
+    :func:`gravity`; GRS80 for a known-answer test).
     """
     e2 = 1.0 - (b / a) ** 2
     k = b * gamma_p / (a * gamma_e) - 1.0
-    s2 = np.sin(lat) ** 2
-    return gamma_e * (1.0 + k * s2) / np.sqrt(1.0 - e2 * s2)
+    s2 = math.sin(lat) ** 2
+    return gamma_e * (1.0 + k * s2) / math.sqrt(1.0 - e2 * s2)
 
 
+@vectorize(["f8(f8,f8)"], cache=True)
 def gravity(lat, h):
-    """Normal gravity magnitude (positive down) at latitude and height.
+    """Normal gravity magnitude (positive down) in m/s^2 at latitude (rad) and height (m).
 
-    Somigliana's closed formula on the ellipsoid with the second-order free-air height
-    correction of [1]_ (eqs. 4-1 and 4-3).
-
-    Parameters
-    ----------
-    lat, h : array_like
-        Geodetic latitude in rad, height above the ellipsoid in m.
-
-    Returns
-    -------
-    ndarray
-        Normal gravity in m/s^2 (the NED down component; the tiny north component of
-        normal gravity above the ellipsoid is neglected).
+    WGS84 Somigliana on the ellipsoid with the second-order free-air height correction of
+    [1]_ (eqs. 4-1 and 4-3). The tiny north component of normal gravity above the ellipsoid
+    is neglected. A numba ufunc (numpy-vectorised and kernel-callable).
     """
-    s2 = np.sin(lat) ** 2
-    return somigliana(lat) * (
-        1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 / A**2 * h**2
-    )
+    s2 = math.sin(lat) ** 2
+    return somigliana(lat, A, B, GAMMA_E, GAMMA_P) * (
+        1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 / (A * A) * h * h)
 
 
 def earth_rate_n(lat):

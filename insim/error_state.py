@@ -180,17 +180,12 @@ def build_model(name: str, blocks, tuning: ImuSpec, nav_p0_sd, lever_arm_sd: flo
 @njit(cache=True)
 def nav_FT(FT, lat, h, vn, ve, vd, fn, T):
     """Write the 9x9 navigation block of F*T (EQUATIONS.md) into FT (zeroed by the caller)."""
-    s = math.sin(lat)
-    w = 1.0 - earth.E2 * s * s
-    R_N = earth.A / math.sqrt(w)
-    R_M = R_N * (1.0 - earth.E2) / w
+    R_M, R_N = earth.meridian_radius(lat), earth.prime_vertical_radius(lat)
     Rm, Rn = R_M + h, R_N + h
-    cl, sl = math.cos(lat), s
+    cl, sl = math.cos(lat), math.sin(lat)
     tl = sl / cl
     we = earth.OMEGA_E
-    g = earth.GAMMA_E * (1.0 + earth.K_SOMIGLIANA * s * s) / math.sqrt(w) * (
-        1.0 - 2.0 / earth.A * (1.0 + earth.F + earth.M_RATIO - 2.0 * earth.F * s * s) * h
-        + 3.0 / earth.A**2 * h * h)
+    g = earth.gravity(lat, h)
     # F_rr, and dr' = dv
     FT[0, 0] = -vd / Rm * T
     FT[0, 2] = vn / Rm * T

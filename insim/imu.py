@@ -73,34 +73,46 @@ class ImuSpec:
 
     @classmethod
     def from_datasheet(cls, gyro: dict, accel: dict) -> ImuSpec:
-        """Build from datasheet units (the keys of ``conf/imu/*.yaml``).
+        """Build from datasheet units: the keys of :data:`DATASHEET_KEYS` (those of
+        ``conf/imu/*.yaml``); missing keys are zero (``gm_tau_s`` 3600 s)."""
+        return cls(sensor_from_datasheet("gyro", gyro), sensor_from_datasheet("accel", accel))
 
-        gyro keys: ``bias_deg_per_h, rw_deg_per_h_per_sqrt_h, gm_sd_deg_per_h, gm_tau_s,
-        scale_ppm, arw_deg_per_sqrt_h, misalign_arcsec, quantum_arcsec``;
-        accel keys: ``bias_micro_g, rw_micro_g_per_sqrt_h, gm_sd_micro_g, gm_tau_s,
-        scale_ppm, vrw_m_per_s_per_sqrt_h, misalign_arcsec, quantum_m_per_s``.
-        """
-        g = SensorSpec(
-            bias_sd=gyro.get("bias_deg_per_h", 0.0) * units.DEG_PER_H,
-            rw=gyro.get("rw_deg_per_h_per_sqrt_h", 0.0) * units.DEG_PER_H_PER_SQRT_H,
-            gm_sd=gyro.get("gm_sd_deg_per_h", 0.0) * units.DEG_PER_H,
-            gm_tau=gyro.get("gm_tau_s", 3600.0),
-            scale_sd=gyro.get("scale_ppm", 0.0) * units.PPM,
-            white=gyro.get("arw_deg_per_sqrt_h", 0.0) * units.DEG_PER_SQRT_H,
-            misalign_sd=gyro.get("misalign_arcsec", 0.0) * units.ARCSEC,
-            quantum=gyro.get("quantum_arcsec", 0.0) * units.ARCSEC,
-        )
-        a = SensorSpec(
-            bias_sd=accel.get("bias_micro_g", 0.0) * units.MICRO_G,
-            rw=accel.get("rw_micro_g_per_sqrt_h", 0.0) * units.MICRO_G_PER_SQRT_H,
-            gm_sd=accel.get("gm_sd_micro_g", 0.0) * units.MICRO_G,
-            gm_tau=accel.get("gm_tau_s", 3600.0),
-            scale_sd=accel.get("scale_ppm", 0.0) * units.PPM,
-            white=accel.get("vrw_m_per_s_per_sqrt_h", 0.0) * units.M_PER_S_PER_SQRT_H,
-            misalign_sd=accel.get("misalign_arcsec", 0.0) * units.ARCSEC,
-            quantum=accel.get("quantum_m_per_s", 0.0),
-        )
-        return cls(g, a)
+
+DATASHEET_KEYS = {
+    "gyro": {
+        "bias_sd": ("bias_deg_per_h", units.DEG_PER_H),
+        "rw": ("rw_deg_per_h_per_sqrt_h", units.DEG_PER_H_PER_SQRT_H),
+        "gm_sd": ("gm_sd_deg_per_h", units.DEG_PER_H),
+        "gm_tau": ("gm_tau_s", 1.0),
+        "scale_sd": ("scale_ppm", units.PPM),
+        "white": ("arw_deg_per_sqrt_h", units.DEG_PER_SQRT_H),
+        "misalign_sd": ("misalign_arcsec", units.ARCSEC),
+        "quantum": ("quantum_arcsec", units.ARCSEC),
+    },
+    "accel": {
+        "bias_sd": ("bias_micro_g", units.MICRO_G),
+        "rw": ("rw_micro_g_per_sqrt_h", units.MICRO_G_PER_SQRT_H),
+        "gm_sd": ("gm_sd_micro_g", units.MICRO_G),
+        "gm_tau": ("gm_tau_s", 1.0),
+        "scale_sd": ("scale_ppm", units.PPM),
+        "white": ("vrw_m_per_s_per_sqrt_h", units.M_PER_S_PER_SQRT_H),
+        "misalign_sd": ("misalign_arcsec", units.ARCSEC),
+        "quantum": ("quantum_m_per_s", 1.0),
+    },
+}
+"""Datasheet key and SI conversion factor of each :class:`SensorSpec` field, per triad."""
+
+
+def sensor_from_datasheet(kind: str, values: dict) -> SensorSpec:
+    """A triad's SensorSpec from datasheet values (``kind`` ``gyro`` or ``accel``)."""
+    keys = DATASHEET_KEYS[kind]
+    known = {k for k, _ in keys.values()}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown {kind} key `{unknown[0]}`; one of {', '.join(sorted(known))}")
+    default = {"gm_tau_s": SensorSpec.gm_tau}
+    return SensorSpec(**{f: float(values.get(k, default.get(k, 0.0))) * u
+                         for f, (k, u) in keys.items()})
 
 
 @dataclass

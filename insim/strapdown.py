@@ -34,21 +34,9 @@ from .rotations import dcm_to_quat, quat_to_dcm
 
 
 @njit(cache=True)
-def gravity(lat, h):
-    """Normal gravity (scalar kernel of :func:`insim.earth.gravity`) in m/s^2."""
-    s2 = math.sin(lat) ** 2
-    g0 = earth.GAMMA_E * (1.0 + earth.K_SOMIGLIANA * s2) / math.sqrt(1.0 - earth.E2 * s2)
-    return g0 * (1.0 - 2.0 / earth.A * (1.0 + earth.F + earth.M_RATIO - 2.0 * earth.F * s2) * h
-                 + 3.0 / earth.A**2 * h * h)
-
-
-@njit(cache=True)
 def radii(lat):
-    """(R_M, R_N) in m (scalar kernel of :func:`insim.earth.radii`)."""
-    s = math.sin(lat)
-    w = 1.0 - earth.E2 * s * s
-    R_N = earth.A / math.sqrt(w)
-    return R_N * (1.0 - earth.E2) / w, R_N
+    """(R_M, R_N) in m at latitude ``lat`` (scalar, for the kernels)."""
+    return earth.meridian_radius(lat), earth.prime_vertical_radius(lat)
 
 
 @njit(cache=True)
@@ -98,7 +86,7 @@ def nav_rates(lat, h, vn, ve, vd):
     sl, cl = math.sin(lat), math.cos(lat)
     wie = np.array([earth.OMEGA_E * cl, 0.0, -earth.OMEGA_E * sl])
     wen = np.array([ve / (R_N + h), -vn / (R_M + h), -ve * sl / cl / (R_N + h)])
-    return wie, wen, gravity(lat, h)
+    return wie, wen, earth.gravity(lat, h)
 
 
 @njit(cache=True)

@@ -461,21 +461,11 @@ def body_rates(m: Motion):
 
 
 @njit(cache=True)
-def _gravity(lat, h):
-    s2 = math.sin(lat) ** 2
-    g0 = earth.GAMMA_E * (1.0 + earth.K_SOMIGLIANA * s2) / math.sqrt(1.0 - earth.E2 * s2)
-    return g0 * (1.0 - 2.0 / earth.A * (1.0 + earth.F + earth.M_RATIO - 2.0 * earth.F * s2) * h
-                 + 3.0 / earth.A**2 * h * h)
-
-
-@njit(cache=True)
 def _body_rates(lla, vel, acc, rph, rate, omega, f):
     for k in range(lla.shape[0]):
         lat, h = lla[k, 0], lla[k, 2]
         sl, cl = math.sin(lat), math.cos(lat)
-        w = 1.0 - earth.E2 * sl * sl
-        R_N = earth.A / math.sqrt(w)
-        R_M = R_N * (1.0 - earth.E2) / w
+        R_M, R_N = earth.meridian_radius(lat), earth.prime_vertical_radius(lat)
         vn, ve, vd = vel[k, 0], vel[k, 1], vel[k, 2]
         wie = (earth.OMEGA_E * cl, 0.0, -earth.OMEGA_E * sl)
         wen = (ve / (R_N + h), -vn / (R_M + h), -ve * sl / cl / (R_N + h))
@@ -483,7 +473,7 @@ def _body_rates(lla, vel, acc, rph, rate, omega, f):
         a = (2 * wie[0] + wen[0], 2 * wie[1] + wen[1], 2 * wie[2] + wen[2])
         fn0 = acc[k, 0] + a[1] * vd - a[2] * ve
         fn1 = acc[k, 1] + a[2] * vn - a[0] * vd
-        fn2 = acc[k, 2] + a[0] * ve - a[1] * vn - _gravity(lat, h)
+        fn2 = acc[k, 2] + a[0] * ve - a[1] * vn - earth.gravity(lat, h)
         sr, cr = math.sin(rph[k, 0]), math.cos(rph[k, 0])
         sp, cp = math.sin(rph[k, 1]), math.cos(rph[k, 1])
         sh, ch = math.sin(rph[k, 2]), math.cos(rph[k, 2])
