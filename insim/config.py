@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field, make_dataclass
 from typing import Any
 
+import numpy as np
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
@@ -110,6 +111,26 @@ class MetricsConf:
 
 
 @dataclass
+class DataConf:
+    """A recorded log for ``kind: replay`` (see :mod:`insim.datasets`)."""
+
+    imu: str | None = None
+    gnss: str | None = None
+    reference: str | None = None
+    scenario: str | None = None   # a scenario.yaml from experiment=export (files, init, lever arm)
+    start_s: float | None = None
+    end_s: float | None = None
+    init: dict | None = None      # lat_deg, lon_deg, height_m, vel_{n,e,d}_mps, roll/pitch/heading_deg
+
+
+@dataclass
+class ExportConf:
+    run: int = 0
+    format: str = "text"          # text (KF-GINS) | csv
+    reference_rate_hz: float = 10.0
+
+
+@dataclass
 class Config:
     """The whole experiment (the schema of ``conf/config.yaml`` after composition)."""
 
@@ -133,8 +154,13 @@ class Config:
     init: InitConf = field(default_factory=InitConf)
     filter: FilterConf = field(default_factory=FilterConf)
     metrics: MetricsConf = field(default_factory=MetricsConf)
+    data: DataConf = field(default_factory=DataConf)
+    export: ExportConf = field(default_factory=ExportConf)
 
 
+KINDS = ("montecarlo", "replay", "export")
+INIT_KEYS = ("lat_deg", "lon_deg", "height_m", "vel_n_mps", "vel_e_mps", "vel_d_mps", "roll_deg",
+             "pitch_deg", "heading_deg")
 BACKENDS = ("loky", "threading", "dask")
 
 
@@ -157,6 +183,10 @@ class StudySpec:
     progress: bool
     figure_runs: int
     config: dict = field(default_factory=dict)
+    kind: str = "montecarlo"
+    replay: Any = None        # insim.datasets.ReplaySpec for kind == replay
+    export: dict | None = None  # export options for kind == export
+    imu_datasheet: dict | None = None
 
 
 def _fail(key: str, message: str):
@@ -188,7 +218,7 @@ def typed(cfg: Any) -> DictConfig:
 def validate(cfg: Any) -> StudySpec:
     """Check a composed configuration and build the :class:`StudySpec` it describes."""
     c = typed(cfg)
-    _check(c.kind == "montecarlo", "kind", f"must be montecarlo, got {c.kind!r}")
+    _check(c.kind in KINDS, "kind", f"must be one of {', '.join(KINDS)}, got {c.kind!r}")
     _check(c.seeds >= 1, "seeds", f"must be at least 1, got {c.seeds}")
     _check(c.seed >= 0, "seed", f"must be non-negative, got {c.seed}")
     _check(c.n_jobs >= 1 or c.n_jobs == -1, "n_jobs", f"must be >= 1 or -1, got {c.n_jobs}")
@@ -309,7 +339,16 @@ def validate(cfg: Any) -> StudySpec:
 
     spec = ScenarioSpec(TrajectorySpec(t.kind, params), float(rate), imu_spec, gnss_spec,
                         nav_sd=nav_sd, lever_arm_sd=float(g.lever_arm_sd_m))
-    if t.kind == "file":
+    replay, export = None, None
+    if c.kind == "replay":
+        replay = _replay(c, rate)
+    elif c.kind == "export":
+        e = c.export
+        _check(e.format in ("text", "csv"), "export.format", f"must be text or csv, got {e.format!r}")
+        _check(0 <= e.run < c.seeds, "export.run", f"must lie in [0, seeds), got {e.run}")
+        _check(0 < e.reference_rate_hz <= rate, "export.reference_rate_hz", "must lie in (0, imu.rate_hz]")
+        export = dict(OmegaConf.to_container(e))
+    if t.kind == "file" and c.kind != "replay":
         try:
             spec.trajectory.build()
         except ValueError as e:
@@ -319,7 +358,71 @@ def validate(cfg: Any) -> StudySpec:
         compare=compare, skip_s=float(c.metrics.skip_s), cov_every=cov_every,
         n_jobs=int(c.n_jobs), backend=c.backend, dask_address=c.dask_address,
         figures=bool(c.figures), progress=bool(c.progress), figure_runs=int(c.figure_runs),
-        config=OmegaConf.to_container(c))
+        config=_with_file_stamps(OmegaConf.to_container(c), replay), kind=c.kind, replay=replay,
+        export=export,
+        imu_datasheet={"rate_hz": rate, "gyro": dict(c.imu.gyro), "accel": dict(c.imu.accel)})
+
+
+def _replay(c, rate):
+    """Check a replay's files (before any work) and build its ReplaySpec."""
+    from .datasets import DataError, ReplaySpec, read_log, read_scenario_yaml
+
+    d = c.data
+    imu_path, gnss_path, ref_path, init = d.imu, d.gnss, d.reference, d.init
+    lever = tuple(float(x) for x in c.gnss.lever_arm_m)
+    if d.scenario:
+        try:
+            meta = read_scenario_yaml(d.scenario)
+        except (DataError, OSError, ValueError) as e:
+            _fail("data.scenario", str(e))
+        files = meta.get("files", {})
+        imu_path = imu_path or files.get("imu")
+        gnss_path = gnss_path or files.get("gnss")
+        ref_path = ref_path or files.get("reference")
+        init = init or meta.get("init")
+        lever = tuple(float(x) for x in meta.get("lever_arm_m", lever))
+        _check(abs(meta.get("imu_rate_hz", rate) - rate) <= 1e-6 * rate, "imu.rate_hz",
+               f"must match the exported scenario's {meta.get('imu_rate_hz')} Hz")
+    _check(bool(imu_path), "data.imu", "is required for a replay (or give data.scenario)")
+    _check(bool(gnss_path), "data.gnss", "is required for a replay (or give data.scenario)")
+    if c.seeds != 1:
+        _fail("seeds", "must be 1 for a replay (a log is one realisation)")
+    init_t = None
+    if init:
+        missing = [k for k in INIT_KEYS if k not in init]
+        _check(not missing, "data.init", f"needs {', '.join(INIT_KEYS)}; missing {', '.join(missing)}")
+        x = [float(init[k]) for k in INIT_KEYS]
+        init_t = (np.radians(x[0]), np.radians(x[1]), x[2], x[3], x[4], x[5],
+                  np.radians(x[6]), np.radians(x[7]), np.radians(x[8]))
+    elif not ref_path:
+        _fail("data.init", "is required when no data.reference is given")
+    spec = ReplaySpec(str(imu_path), str(gnss_path), str(ref_path) if ref_path else None,
+                      d.start_s, d.end_s, init_t, float(rate), lever)
+    for key, path, table in (("data.imu", imu_path, "imu"), ("data.gnss", gnss_path, "gnss"),
+                             ("data.reference", ref_path, "reference")):
+        if path:
+            try:
+                from .datasets import read_table
+                read_table(path, table)
+            except DataError as e:
+                _fail(key, str(e))
+    try:
+        read_log(spec.imu, spec.gnss, spec.reference, spec.start_s, spec.end_s, spec.rate_hz)
+    except DataError as e:
+        _fail("data", str(e))
+    return spec
+
+
+def _with_file_stamps(cfg: dict, replay) -> dict:
+    """Add the size and mtime of a replay's files, so a changed file invalidates its results."""
+    if replay is None:
+        return cfg
+    import os
+
+    cfg = dict(cfg)
+    cfg["_files"] = {p: [os.path.getsize(p), os.path.getmtime(p)]
+                     for p in (replay.imu, replay.gnss, replay.reference) if p}
+    return cfg
 
 
 def fingerprint(spec: StudySpec, model: str) -> str:

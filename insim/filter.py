@@ -52,7 +52,7 @@ def _compensation(est, blk_off, blk_q):
 
 
 @njit(cache=True)
-def _kernel(nav0, dth_m, dv_m, dt, t0, g_t, g_lla, g_sd, rec_idx, blk_off, blk_q, blk_p,
+def _kernel(nav0, dth_m, dv_m, imu_t, g_t, g_lla, g_sd, rec_idx, blk_off, blk_q, blk_p,
             blk_tau, qc, P0, lever0, cov_every, out_nav, out_P, out_est, out_z, out_S, out_res):
     n = P0.shape[0]
     nav = nav0.copy()
@@ -89,8 +89,9 @@ def _kernel(nav0, dth_m, dv_m, dt, t0, g_t, g_lla, g_sd, rec_idx, blk_off, blk_q
     n_samples = dth_m.shape[0]
     first = True
     for k in range(n_samples):
-        t_start = t0 + k * dt
-        t_end = t_start + dt
+        t_start = imu_t[k]
+        t_end = imu_t[k + 1]
+        dt = t_end - t_start
         frac_done = 0.0
         while True:
             # next stop: a GNSS epoch inside this interval, or its end
@@ -252,32 +253,42 @@ class Solution:
         return out
 
 
-def run(model: FilterModel, nav0, dtheta, dv, dt: float, t0: float, gnss_time, gnss_lla,
-        gnss_sd, lever_arm_b, record_index=None, cov_every: int = 25) -> Solution:
+def run(model: FilterModel, nav0, dtheta, dv, dt: float | None, t0: float | None, gnss_time, gnss_lla,
+        gnss_sd, lever_arm_b, record_index=None, cov_every: int = 25, time=None) -> Solution:
     """Run the filter over measured increments and GNSS antenna positions.
 
     Parameters
     ----------
     model : FilterModel
-    nav0 : (10,) initial navigation estimate (``strapdown.pack``).
+    nav0 : (10,) initial navigation estimate at ``t0`` (``strapdown.pack``).
     dtheta, dv : (n, 3) measured increments (rad, m/s), intervals ending at ``t0 + k dt``.
     gnss_time : (g,) s; gnss_lla : (g, 3); gnss_sd : (g, 3) m (R = diag(sd^2)).
     lever_arm_b : (3,) nominal lever arm the filter starts from.
     record_index : IMU sample indices (0..n) at which to record; default: the sample nearest
         each GNSS epoch, or every second without GNSS.
     cov_every : covariance propagation every this many IMU samples (and at each update).
+    time : optional (n + 1,) actual sample times (recorded logs with jitter); overrides
+        ``dt`` and ``t0``.
     """
     if cov_every < 1:
         raise ValueError("`cov_every` must be a positive integer")
     dtheta = np.ascontiguousarray(dtheta, float)
     dv = np.ascontiguousarray(dv, float)
     n = len(dtheta)
+    if time is None:
+        if dt is None or t0 is None:
+            raise ValueError("give `dt` and `t0`, or `time`")
+        time = t0 + dt * np.arange(n + 1)
+    time = np.ascontiguousarray(time, float)
+    if time.shape != (n + 1,) or np.any(np.diff(time) <= 0):
+        raise ValueError("`time` must be n + 1 increasing sample times")
     gnss_time = np.ascontiguousarray(gnss_time, float)
     if record_index is None:
         if len(gnss_time):
-            record_index = np.round((gnss_time - t0) / dt).astype(np.int64)
+            record_index = nearest_index(time, gnss_time)
         else:
-            record_index = np.arange(0, n + 1, max(int(round(1.0 / dt)), 1))
+            step = max(int(round(1.0 / np.median(np.diff(time)))), 1)
+            record_index = np.arange(0, n + 1, step)
     record_index = np.unique(np.clip(np.asarray(record_index, np.int64), 0, n))
     off, qid, pid, tau, qc, P0 = model.arrays()
     ns, m, g = model.n_states, len(record_index), len(gnss_time)
@@ -288,14 +299,20 @@ def run(model: FilterModel, nav0, dtheta, dv, dt: float, t0: float, gnss_time, g
     out_S = np.full((g, 3, 3), np.nan)
     out_res = np.full((g, 3), np.nan)
     status, k_done, _ = _kernel(
-        np.asarray(nav0, float), dtheta, dv, float(dt), float(t0), gnss_time,
+        np.asarray(nav0, float), dtheta, dv, time, gnss_time,
         np.ascontiguousarray(gnss_lla, float), np.ascontiguousarray(gnss_sd, float),
         record_index, off, qid, pid, tau, qc, P0, np.asarray(lever_arm_b, float), int(cov_every),
         out_nav, out_P, out_est, out_z, out_S, out_res)
     n_valid = int(np.sum(record_index <= k_done)) if status == STATUS_DIVERGED else m
-    return Solution(model, t0 + record_index * dt, out_nav[:, :3], out_nav[:, 3:6], out_nav[:, 6:],
+    return Solution(model, time[record_index], out_nav[:, :3], out_nav[:, 3:6], out_nav[:, 6:],
                     out_P, out_est, gnss_time, out_z, out_S, out_res,
                     bool(status == STATUS_DIVERGED), n_valid)
+
+
+def nearest_index(time: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index of the sample of ``time`` (sorted) nearest to each of ``t``."""
+    i = np.clip(np.searchsorted(time, t), 1, len(time) - 1)
+    return np.where(np.abs(time[i - 1] - t) <= np.abs(time[i] - t), i - 1, i)
 
 
 def transition_matrix(model: FilterModel, nav0, dtheta, dv, dt: float, cov_every: int = 25,

@@ -20,6 +20,7 @@ from scipy import stats
 
 from . import earth
 from .error_state import ATT, NAV, POS, VEL
+from .filter import nearest_index
 from .rotations import dcm_to_euler, euler_to_dcm, small_angle_error
 
 RAD2DEG = 180.0 / np.pi
@@ -49,6 +50,9 @@ def true_sensor_state(solution, scenario, index) -> np.ndarray:
     model = solution.model
     k = np.maximum(np.asarray(index) - 1, 0)
     out = np.zeros((len(k), model.n_states))
+    if scenario.imu_errors is None:  # a recorded log: the sensor errors are unknown
+        out[:, 9:] = np.nan
+        return out
     for b, o in zip(model.blocks, model.offsets, strict=True):
         if b.quantity == "lever_arm":
             out[:, o:o + 3] = scenario.lever_arm_b
@@ -66,9 +70,15 @@ def true_sensor_state(solution, scenario, index) -> np.ndarray:
 
 
 def errors(solution, scenario) -> Errors:
-    """Errors of a run against its scenario's truth at the record times."""
+    """Errors of a run against its scenario's truth at the record times (all NaN when the
+    scenario has no truth, e.g. a log replayed without a reference)."""
     truth = scenario.truth
-    idx = np.round((solution.time - truth.time[0]) / truth.dt).astype(int)
+    if truth is None:
+        m = len(solution.time)
+        nan = np.full((m, 9), np.nan)
+        return Errors(solution.time, nan, nan[:, :3], np.full((m, solution.model.n_states), np.nan),
+                      np.arange(m) < solution.n_records)
+    idx = nearest_index(truth.time, solution.time)
     m = len(idx)
     valid = np.arange(m) < solution.n_records
     lla_t, vel_t = truth.lla[idx], truth.vel_n[idx]
@@ -166,13 +176,14 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
     white).
     """
     err = errors(solution, scenario)
-    t_rel = err.time - scenario.truth.time[0]
+    t_rel = err.time - scenario.time[0]
     w = (t_rel >= skip_s) & err.valid
     e_nav = nav_nees(solution, err)
     sig = solution.sigma
     esig = euler_sigma(solution)
     nis_v = nis(solution)
     pos3 = np.linalg.norm(err.nav[:, POS], axis=1)
+    nis_ok = np.isfinite(nis_v)
     row = {
         "pos_rms_m": float(rms(pos3[w])) if w.any() else np.nan,
         "pos_max_m": float(np.nanmax(pos3[w])) if w.any() else np.nan,
@@ -190,6 +201,10 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
         "roll_sd_deg": float(np.nanmean(esig[w, 0]) * RAD2DEG) if w.any() else np.nan,
         "pitch_sd_deg": float(np.nanmean(esig[w, 1]) * RAD2DEG) if w.any() else np.nan,
         "heading_sd_deg": float(np.nanmean(esig[w, 2]) * RAD2DEG) if w.any() else np.nan,
+        "innov_rms_m": float(rms(np.linalg.norm(solution.innovation[nis_ok], axis=1)))
+        if nis_ok.any() else np.nan,
+        "resid_rms_m": float(rms(np.linalg.norm(solution.residual[nis_ok], axis=1)))
+        if nis_ok.any() else np.nan,
     }
     series = {"t_s": t_rel, "nees_nav": e_nav / 9, "err": err, "nis": nis_v / 3}
     return row, series

@@ -34,14 +34,14 @@ from .config import StudySpec, fingerprint
 RUN_COLUMNS = ["model", "seed", "pos_rms_m", "pos_max_m", "vel_rms_mps", "roll_rms_deg",
                "pitch_rms_deg", "heading_rms_deg", "nees_nav", "diverged"]
 EXTRA_COLUMNS = ["nis", "nees_full", "pos_sd_m", "vel_sd_mps", "roll_sd_deg", "pitch_sd_deg",
-                 "heading_sd_deg", "n_states", "base_seed"]
+                 "heading_sd_deg", "innov_rms_m", "resid_rms_m", "n_states", "base_seed"]
 NON_METRICS = {"model", "seed", "diverged", "n_states", "base_seed"}
 
 
 # --- one task -------------------------------------------------------------------------------
 def _series(sol, sc, row_series, full: bool) -> dict:
     out = {"t_s": row_series["t_s"], "nees_nav": row_series["nees_nav"],
-           "gnss_t_s": sol.gnss_time - sc.truth.time[0], "nis": row_series["nis"]}
+           "gnss_t_s": sol.gnss_time - sc.time[0], "nis": row_series["nis"]}
     if not full:
         return out
     err = row_series["err"]
@@ -49,10 +49,14 @@ def _series(sol, sc, row_series, full: bool) -> dict:
         nav_err=err.nav, rph_err=err.rph, sigma=sol.sigma, rph_sigma=metrics.euler_sigma(sol),
         innovation=sol.innovation, innovation_sd=np.sqrt(np.einsum("kii->ki", sol.S)),
         residual=sol.residual)
-    idx = np.round((sol.time - sc.truth.time[0]) / sc.truth.dt).astype(int)
+    idx = nav_filter.nearest_index(sc.time, sol.time)
     for q in ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "lever_arm"):
         if sol.model.has(q):
             out[f"est_{q}"] = sol.estimate(q)
+            out[f"sd_{q}"] = np.sqrt(sum(np.einsum("kii->ki", sol.P[:, s, s])
+                                         for s in _all_slices(sol.model, q)))
+            if sc.imu_errors is None:
+                continue
             e = sc.imu_errors.gyro if q.startswith("gyro") else sc.imu_errors.accel
             if q == "lever_arm":
                 out[f"true_{q}"] = np.broadcast_to(sc.lever_arm_b, out[f"est_{q}"].shape)
@@ -61,8 +65,6 @@ def _series(sol, sc, row_series, full: bool) -> dict:
             else:
                 k = np.maximum(idx - 1, 0)
                 out[f"true_{q}"] = e.bias_const + e.bias_rw[k] + e.bias_gm[k]
-            out[f"sd_{q}"] = np.sqrt(sum(np.einsum("kii->ki", sol.P[:, s, s])
-                                         for s in _all_slices(sol.model, q)))
     return out
 
 
@@ -72,14 +74,20 @@ def _all_slices(model, quantity):
 
 
 def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict:
-    """Realise run ``run`` and run the given models on it; returns {model: result}."""
-    sc = scenario.build(spec.scenario, spec.seed, run)
+    """Realise run ``run`` (or load the replayed log) and run the given models on it;
+    returns {model: result}."""
+    if spec.replay is not None:
+        from . import datasets
+
+        sc = datasets.replay_scenario(spec.replay)
+    else:
+        sc = scenario.build(spec.scenario, spec.seed, run)
     out = {}
     for name in models:
         model = spec.models[name]
-        sol = nav_filter.run(model, sc.nav0, sc.dtheta, sc.dv, sc.truth.dt, sc.truth.time[0],
+        sol = nav_filter.run(model, sc.nav0, sc.dtheta, sc.dv, None, None,
                              sc.gnss.time, sc.gnss.lla, sc.gnss.sd_ned, sc.lever_arm_nominal_b,
-                             cov_every=spec.cov_every)
+                             cov_every=spec.cov_every, time=sc.time)
         row, ser = metrics.run_metrics(sol, sc, spec.skip_s)
         row.update(model=name, seed=run, n_states=model.n_states, base_seed=spec.seed)
         out[name] = {"row": row, "series": _series(sol, sc, ser, full)}

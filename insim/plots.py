@@ -163,10 +163,12 @@ def model_figures(results: dict, run: int, models, out_dir: Path, per_model: boo
              "Filter standard deviation of attitude", None, None, 1 / units.DEG),
             ("gyro_drift", t, {m: s["est_gyro_bias"] for m, s in res.items()}, "[deg/h]",
              "Estimated (solid) and true (dotted) gyro drift",
-             None, {m: s["true_gyro_bias"] for m, s in res.items()}, 1 / units.DEG_PER_H),
+             None, {m: s["true_gyro_bias"] for m, s in res.items() if "true_gyro_bias" in s},
+             1 / units.DEG_PER_H),
             ("accel_bias", t, {m: s["est_accel_bias"] for m, s in res.items()}, "[micro-g]",
              "Estimated (solid) and true (dotted) accelerometer bias",
-             None, {m: s["true_accel_bias"] for m, s in res.items()}, 1 / units.MICRO_G),
+             None, {m: s["true_accel_bias"] for m, s in res.items() if "true_accel_bias" in s},
+             1 / units.MICRO_G),
         ]
         for name, tt, series, ylabel, title, sigma, truth, scale in specs:
             labels = ("roll", "pitch", "heading") if "attitude" in name else (
@@ -179,15 +181,30 @@ def model_figures(results: dict, run: int, models, out_dir: Path, per_model: boo
     return written
 
 
+def _track(spec):
+    """(time from start s, lla) of the flown track at about 1 Hz: the truth of a simulation,
+    or a replayed log's reference (its GNSS positions if it has none)."""
+    if spec.replay is not None:
+        from .datasets import replay_scenario
+
+        sc = replay_scenario(spec.replay)
+        if sc.truth is None:
+            return sc.gnss.time - sc.time[0], sc.gnss.lla
+        truth = sc.truth
+    else:
+        from .scenario import truth_for
+
+        _, truth = truth_for(spec.scenario)
+    step = max(1, int(round(1.0 / np.median(np.diff(truth.time[:100])))))
+    return truth.time[::step] - truth.time[0], truth.lla[::step]
+
+
 def study_figures(spec, tables: dict, out_dir: Path) -> list[Path]:
     """The standard figures of a study into ``out_dir``."""
-    from .scenario import truth_for
-
     out_dir = Path(out_dir)
     written = []
-    _, truth = truth_for(spec.scenario)
-    step = max(1, int(round(spec.scenario.imu_rate_hz)))
-    fig = trajectory_figure(truth.time[::step] - truth.time[0], truth.lla[::step])
+    t, lla = _track(spec)
+    fig = trajectory_figure(t, lla)
     save(fig, out_dir / "trajectory")
     written.append(out_dir / "trajectory.png")
     if len(tables["nees"]):

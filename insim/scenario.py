@@ -57,26 +57,28 @@ class ScenarioSpec:
 
 @dataclass
 class Scenario:
-    """A realised scenario.
+    """A realised scenario (simulated, or replayed from a log).
 
-    ``truth`` (:class:`insim.trajectory.Truth`), measured increments ``dtheta``, ``dv``
-    (n, 3), the true ``imu_errors``, ``gnss`` measurements, the true ``lever_arm_b`` and the
-    filter's nominal ``lever_arm_nominal_b``, the initial estimate ``nav0`` (10,) and its
-    true initial errors ``init_error`` (9,).
+    ``time`` (n + 1,) IMU sample times; ``truth`` (:class:`insim.trajectory.Truth` at those
+    times, or None for a log without reference); measured increments ``dtheta``, ``dv``
+    (n, 3); the true ``imu_errors`` (None for a log); ``gnss`` measurements; the true
+    ``lever_arm_b`` (None for a log) and the filter's nominal ``lever_arm_nominal_b``; the
+    initial estimate ``nav0`` (10,) and its true initial errors ``init_error`` (9,, or None).
     """
 
-    spec: ScenarioSpec
+    spec: ScenarioSpec | None
     seed: int
     run: int
-    truth: Truth
+    time: np.ndarray
+    truth: Truth | None
     dtheta: np.ndarray
     dv: np.ndarray
-    imu_errors: imu.ImuErrors
+    imu_errors: imu.ImuErrors | None
     gnss: gnss.GnssMeasurements
-    lever_arm_b: np.ndarray
+    lever_arm_b: np.ndarray | None
     lever_arm_nominal_b: np.ndarray
     nav0: np.ndarray
-    init_error: np.ndarray
+    init_error: np.ndarray | None
 
 
 @functools.lru_cache(maxsize=4)
@@ -114,5 +116,5 @@ def build(spec: ScenarioSpec, seed: int, run: int) -> Scenario:
                          t0=truth.time[0], t1=truth.time[-1])
     init_error = r_init.standard_normal(9) * np.asarray(spec.nav_sd, float)
     nav0 = perturb_nav(truth.lla[0], truth.vel_n[0], euler_to_dcm(truth.rph[0]), init_error)
-    return Scenario(spec, seed, run, truth, dtheta, dv, errors, meas, lever, nominal, nav0,
-                    init_error)
+    return Scenario(spec, seed, run, truth.time, truth, dtheta, dv, errors, meas, lever, nominal,
+                    nav0, init_error)

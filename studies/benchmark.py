@@ -6,7 +6,8 @@ Reports medians of several runs, after a warm-up run that compiles the numba ker
 * free-inertial strapdown over the same increments;
 * IMU error simulation (the tactical preset's processes);
 * each filter model (m6, m12, m15) on one scenario: microseconds per IMU sample per model,
-  split into the mechanization share and the rest (covariance propagation, updates).
+  with the covariance propagated at 10 Hz (the default) and at every sample;
+* reading one hour of 200 Hz IMU increments in the KF-GINS text format (720 000 lines).
 
 Usage: ``python studies/benchmark.py [duration_s=3600] [rate_hz=250] [repeats=5]``.
 It prints a Markdown table and writes nothing.
@@ -81,6 +82,25 @@ def main(duration_s: float = 3600.0, rate_hz: float = 250.0, repeats: int = 5) -
                   f"{hi:.3f} | {med / n * 1e6:.3f} |")
 
 
+def reader(repeats: int = 5) -> None:
+    import tempfile
+    from pathlib import Path
+
+    from insim import datasets
+
+    n = 720_000
+    rng = np.random.default_rng(0)
+    data = np.column_stack([np.arange(1, n + 1) / 200.0, rng.normal(size=(n, 3)) * 1e-4,
+                            rng.normal(size=(n, 3)) * 1e-2])
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "imu.txt"
+        datasets.write_table(p, "imu", data)
+        med, lo, hi = _median(lambda: datasets.read_table(p, "imu"), repeats)
+        print(f"| read 1 h of 200 Hz IMU text ({p.stat().st_size / 1e6:.0f} MB, {n} lines) | "
+              f"{med:.3f} | {lo:.3f} | {hi:.3f} | |")
+
+
 if __name__ == "__main__":
     kw = dict(a.split("=", 1) for a in sys.argv[1:])
     main(float(kw.get("duration_s", 3600)), float(kw.get("rate_hz", 250)), int(kw.get("repeats", 5)))
+    reader(int(kw.get("repeats", 5)))

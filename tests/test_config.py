@@ -22,13 +22,25 @@ def _compose(overrides):
         return compose("config", overrides=overrides)
 
 
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory):
+    """A 60 s exported scenario to replay."""
+    from insim import datasets, scenario
+
+    spec = scenario.ScenarioSpec(scenario.TrajectorySpec("survey_strips", (("duration_s", 60.0),)))
+    d = tmp_path_factory.mktemp("log")
+    return datasets.export_scenario(scenario.build(spec, 0, 0), d)["scenario"]
+
+
 @pytest.mark.parametrize(
     "imu, gnss, experiment",
     list(itertools.product(_options("imu"), _options("gnss"), _options("experiment"))),
 )
-def test_every_group_combination_validates(imu, gnss, experiment):
-    spec = config.validate(_compose([f"imu={imu}", f"gnss={gnss}", f"experiment={experiment}"]))
+def test_every_group_combination_validates(imu, gnss, experiment, small_log):
+    extra = [f"data.scenario={small_log}"] if experiment == "replay" else []
+    spec = config.validate(_compose([f"imu={imu}", f"gnss={gnss}", f"experiment={experiment}", *extra]))
     assert spec.seeds >= 1 and spec.models
+    assert (spec.replay is not None) == (experiment == "replay")
 
 
 def test_defaults_are_the_paper_study():
@@ -87,10 +99,12 @@ def test_file_trajectory(tmp_path):
         (["trajectory.duration_s=0"], r"^`trajectory.duration_s`"),
         (["tuning.gyro.scale_ppm=-5"], r"^`tuning.gyro.scale_ppm`"),
         (["+tuning.gyro.nonsense=1"], r"^`tuning.gyro.nonsense`: unknown key"),
-        (["+model.bad=[[gyro_bias,brownian]]", "models=[bad]"], r"^`model.bad`: model 'bad': unknown process"),
+        (["+model.bad=[[gyro_bias,brownian]]", "models=[bad]"],
+         r"^`model.bad`: model 'bad': unknown process"),
         (["compare=[[m6,m99]]"], r"^`compare\[0\]`: unknown model"),
         (["trajectory=file"], r"^`trajectory.path`"),
-        (["trajectory=file", "trajectory.path=/nonexistent.csv"], r"^`trajectory.path`: .*no such trajectory file"),
+        (["trajectory=file", "trajectory.path=/nonexistent.csv"],
+         r"^`trajectory.path`: .*no such trajectory file"),
     ],
 )
 def test_bad_values_name_their_key(overrides, message):

@@ -1,0 +1,172 @@
+"""Log readers and writers, replay and export."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from insim import datasets
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _imu(n=50, rate=100.0):
+    t = np.arange(1, n + 1) / rate
+    rng = np.random.default_rng(0)
+    return np.column_stack([t, rng.normal(size=(n, 3)) * 1e-4, rng.normal(size=(n, 3)) * 1e-2])
+
+
+@pytest.mark.parametrize("ext", [".txt", ".csv"])
+def test_tables_round_trip(tmp_path, ext):
+    imu = _imu()
+    p = tmp_path / f"imu{ext}"
+    datasets.write_table(p, "imu", imu)
+    np.testing.assert_allclose(datasets.read_table(p, "imu"), imu, rtol=1e-14, atol=1e-7)
+    gnss = np.column_stack([np.arange(1.0, 6.0), np.full(5, 30.5), np.full(5, 114.3),
+                            np.full(5, 1000.0), np.full((5, 3), 0.05)])
+    datasets.write_table(tmp_path / f"gnss{ext}", "gnss", gnss)
+    np.testing.assert_allclose(datasets.read_table(tmp_path / f"gnss{ext}", "gnss"), gnss)
+    if ext == ".csv":
+        assert (tmp_path / "imu.csv").read_text().splitlines()[0] == ",".join(datasets.IMU_COLUMNS)
+
+
+def test_csv_columns_may_come_in_any_order(tmp_path):
+    imu = _imu()
+    df = pd.DataFrame(imu, columns=datasets.IMU_COLUMNS)[list(reversed(datasets.IMU_COLUMNS))]
+    df.to_csv(tmp_path / "imu.csv", index=False)
+    np.testing.assert_allclose(datasets.read_table(tmp_path / "imu.csv", "imu"), imu)
+
+
+def _write_lines(path, lines):
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda L: L.__setitem__(7, L[7].replace(L[7].split()[2], "abc")), r"imu.txt:8: not a number"),
+        (lambda L: L.__setitem__(4, L[4] + " 1.0"), r"imu.txt:5: expected 7 fields, found 8"),
+        (lambda L: L.__setitem__(9, " ".join(L[9].split()[:5])), r"imu.txt:10: expected 7 fields, found 5"),
+        (lambda L: L.__setitem__(12, L[10]), r"imu.txt:13: time does not increase"),
+        (lambda L: L.__delitem__(slice(20, 23)), r"imu.txt:21: gap in IMU time of 0.040000 s"),
+        (lambda L: L.__setitem__(6, ""), r"imu.txt:7: expected 7 fields, found 0"),
+        (lambda L: L.__setitem__(3, L[3].replace(L[3].split()[1], "nan")), r"imu.txt:4: non-finite"),
+    ],
+)
+def test_malformed_text_files_name_file_and_line(tmp_path, mutate, message):
+    p = tmp_path / "imu.txt"
+    datasets.write_table(p, "imu", _imu())
+    lines = p.read_text().splitlines()
+    mutate(lines)
+    _write_lines(p, lines)
+    with pytest.raises(datasets.DataError, match=message):
+        datasets.read_table(p, "imu")
+
+
+def test_malformed_csv_files(tmp_path):
+    p = tmp_path / "gnss.csv"
+    p.write_text("time_s,lat_deg,lon_deg,height_m,sd_n_m,sd_e_m,sd_d_m,bogus\n1,2,3,4,5,6,7,8\n")
+    with pytest.raises(datasets.DataError, match=r"gnss.csv:1: unknown column `bogus`"):
+        datasets.read_table(p, "gnss")
+    p.write_text("time_s,lat_deg,lon_deg,height_m,sd_n_m,sd_e_m\n1,2,3,4,5,6\n")
+    with pytest.raises(datasets.DataError, match=r"gnss.csv:1: missing column `sd_d_m`"):
+        datasets.read_table(p, "gnss")
+    p.write_text("time_s,lat_deg,lon_deg,height_m,sd_n_m,sd_e_m,sd_d_m\n1,2,3,4,5,6,7\n2,2,3,x,5,6,7\n")
+    with pytest.raises(datasets.DataError, match=r"gnss.csv:3: not a number"):
+        datasets.read_table(p, "gnss")
+    with pytest.raises(datasets.DataError, match=r"nope.txt: no such imu file"):
+        datasets.read_table(tmp_path / "nope.txt", "imu")
+
+
+def test_read_log_cuts_and_checks_rate(tmp_path):
+    imu = _imu(500)
+    datasets.write_table(tmp_path / "imu.txt", "imu", imu)
+    g = np.column_stack([np.arange(1.0, 5.0), np.full(4, 30.5), np.full(4, 114.3), np.full(4, 1e3),
+                         np.full((4, 3), 0.05)])
+    datasets.write_table(tmp_path / "gnss.txt", "gnss", g)
+    log = datasets.read_log(tmp_path / "imu.txt", tmp_path / "gnss.txt", start_s=1.0, end_s=3.0,
+                            rate_hz=100.0)
+    assert log.imu_time[0] == pytest.approx(1.0) and log.imu_time[-1] == pytest.approx(3.0)
+    assert len(log.dtheta) == 200 and list(log.gnss_time) == [2.0, 3.0]
+    with pytest.raises(datasets.DataError, match=r"sampled at 100.000 Hz but `imu.rate_hz` is 250"):
+        datasets.read_log(tmp_path / "imu.txt", tmp_path / "gnss.txt", rate_hz=250.0)
+
+
+def insim(*args):
+    exe = Path(sys.executable).with_name("insim")
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=600)
+
+
+SHORT = ["trajectory.duration_s=300", "trajectory.lead_in_s=20", "imu.rate_hz=100", "seed=7",
+         "metrics.skip_s=60", "progress=false", "figures=false"]
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    d = tmp_path_factory.mktemp("export")
+    r = insim("experiment=export", *SHORT, f"hydra.run.dir={d}")
+    assert r.returncode == 0, r.stderr
+    return d
+
+
+@pytest.mark.parametrize("fmt", ["text", "csv"])
+def test_export_then_replay_gives_the_direct_errors(tmp_path, fmt, exported):
+    """Issue 5's round trip: to the print precision of the files (measured 1.7e-7)."""
+    if fmt == "csv":
+        exp = tmp_path / "exp"
+        r = insim("experiment=export", "export.format=csv", *SHORT, f"hydra.run.dir={exp}")
+        assert r.returncode == 0, r.stderr
+        assert (exp / "imu.csv").exists()
+    else:
+        exp = exported
+    direct = tmp_path / "direct"
+    r = insim("seeds=1", *SHORT, f"hydra.run.dir={direct}")
+    assert r.returncode == 0, r.stderr
+    replay = tmp_path / "replay"
+    r = insim("experiment=replay", f"data.scenario={exp / 'scenario.yaml'}", *SHORT,
+              f"hydra.run.dir={replay}")
+    assert r.returncode == 0, r.stderr
+    a = pd.read_csv(direct / "runs.csv")
+    b = pd.read_csv(replay / "runs.csv")
+    cols = ["pos_rms_m", "vel_rms_mps", "roll_rms_deg", "pitch_rms_deg", "heading_rms_deg",
+            "nees_nav", "nis", "innov_rms_m"]
+    np.testing.assert_allclose(b[cols].to_numpy(), a[cols].to_numpy(), rtol=1e-5)
+
+
+def test_replay_without_reference_reports_innovations(tmp_path, exported):
+    meta = datasets.read_scenario_yaml(exported / "scenario.yaml")
+    init = ",".join(f"{k}:{v}" for k, v in meta["init"].items())
+    r = insim("experiment=replay", f"data.imu={exported / 'imu.txt'}", f"data.gnss={exported / 'gnss.txt'}",
+              f"+data.init={{{init}}}", *SHORT, f"hydra.run.dir={tmp_path}")
+    assert r.returncode == 0, r.stderr
+    runs = pd.read_csv(tmp_path / "runs.csv")
+    assert runs.pos_rms_m.isna().all()
+    assert runs.nis.between(0.5, 2.0).all() and runs.innov_rms_m.notna().all()
+
+
+def test_replay_of_a_bad_file_stops_before_work(tmp_path, exported):
+    bad = tmp_path / "imu.txt"
+    lines = (exported / "imu.txt").read_text().splitlines()
+    lines[99] = lines[99][:-3] + "x y"
+    bad.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "never"
+    r = insim("experiment=replay", f"data.scenario={exported / 'scenario.yaml'}", f"data.imu={bad}",
+              *SHORT, f"hydra.run.dir={out}")
+    assert r.returncode == 2
+    line = r.stderr.strip()
+    assert line.startswith("insim: error: `data.imu`:") and f"{bad}:100:" in line
+    assert len(line.splitlines()) == 1 and not out.exists()
+
+
+def test_replay_needs_files():
+    from hydra import compose, initialize_config_module
+
+    from insim import config
+
+    with initialize_config_module("insim.conf", version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=replay"])
+    with pytest.raises(config.ConfigError, match=r"^`data.imu`: is required"):
+        config.validate(cfg)
