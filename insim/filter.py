@@ -12,8 +12,9 @@ predicted with the estimated lever arm and the update is done in Joseph form::
 
 (the lever-arm error is truth minus estimate, hence ``-C_bn``). The estimate is fed back
 (closed loop) and the error state reset to zero. Outages simply skip updates. A run whose
-covariance or state stops being finite, or whose innovation exceeds 10 km, is stopped and
-flagged as diverged; what was recorded before stays valid.
+covariance or state stops being finite, whose covariance gets a negative diagonal, or whose
+innovation exceeds 10 km, is stopped and flagged as diverged; what was recorded before stays
+valid.
 """
 
 from __future__ import annotations
@@ -187,8 +188,8 @@ def _kernel(nav0, dth_m, dv_m, imu_t, g_t, g_lla, g_sd, rec_idx, blk_off, blk_q,
                     est[i] += dx[i]
                 comp = _compensation(est, blk_off, blk_q)
                 ok = np.all(np.isfinite(P)) and np.all(np.isfinite(nav))
-                for i in range(n):
-                    ok = ok and P[i, i] > 0.0
+                for i in range(n):  # zero variance is legitimate (a state known exactly)
+                    ok = ok and P[i, i] >= 0.0
                 if not ok or np.max(np.abs(z)) > 1e4:
                     return STATUS_DIVERGED, k, jg
                 jg += 1

@@ -167,6 +167,27 @@ def rms(x: np.ndarray, axis=0):
     return np.sqrt(np.nanmean(np.asarray(x) ** 2, axis=axis))
 
 
+def _finite(x) -> np.ndarray:
+    x = np.asarray(x, float).ravel()
+    return x[np.isfinite(x)]
+
+
+def _mean(x) -> float:
+    """Mean of the finite values; NaN (silently) when there are none."""
+    f = _finite(x)
+    return float(np.mean(f)) if f.size else np.nan
+
+
+def _rms(x) -> float:
+    f = _finite(x)
+    return float(np.sqrt(np.mean(f**2))) if f.size else np.nan
+
+
+def _max(x) -> float:
+    f = _finite(x)
+    return float(np.max(f)) if f.size else np.nan
+
+
 def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
     """Scalar metrics of one run (the ``runs.csv`` row) and its per-epoch series.
 
@@ -182,29 +203,27 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
     sig = solution.sigma
     esig = euler_sigma(solution)
     nis_v = nis(solution)
-    pos3 = np.linalg.norm(err.nav[:, POS], axis=1)
     nis_ok = np.isfinite(nis_v)
+    nav, rph = err.nav[w], err.rph[w]
+    pos3 = np.linalg.norm(nav[:, POS], axis=1)
     row = {
-        "pos_rms_m": float(rms(pos3[w])) if w.any() else np.nan,
-        "pos_max_m": float(np.nanmax(pos3[w])) if w.any() else np.nan,
-        "vel_rms_mps": float(rms(np.linalg.norm(err.nav[w][:, VEL], axis=1))) if w.any() else np.nan,
-        "roll_rms_deg": float(rms(err.rph[w, 0]) * RAD2DEG) if w.any() else np.nan,
-        "pitch_rms_deg": float(rms(err.rph[w, 1]) * RAD2DEG) if w.any() else np.nan,
-        "heading_rms_deg": float(rms(err.rph[w, 2]) * RAD2DEG) if w.any() else np.nan,
-        "nees_nav": float(np.nanmean(e_nav[w]) / 9) if w.any() else np.nan,
+        "pos_rms_m": _rms(pos3),
+        "pos_max_m": _max(pos3),
+        "vel_rms_mps": _rms(np.linalg.norm(nav[:, VEL], axis=1)),
+        "roll_rms_deg": _rms(rph[:, 0]) * RAD2DEG,
+        "pitch_rms_deg": _rms(rph[:, 1]) * RAD2DEG,
+        "heading_rms_deg": _rms(rph[:, 2]) * RAD2DEG,
+        "nees_nav": _mean(e_nav[w]) / 9,
         "diverged": bool(solution.diverged),
-        "nis": float(np.nanmean(nis_v) / 3) if np.isfinite(nis_v).any() else np.nan,
-        "nees_full": float(np.nanmean(full_nees(solution, err)[w]) / solution.model.n_states)
-        if w.any() else np.nan,
-        "pos_sd_m": float(np.nanmean(np.linalg.norm(sig[w][:, POS], axis=1))) if w.any() else np.nan,
-        "vel_sd_mps": float(np.nanmean(np.linalg.norm(sig[w][:, VEL], axis=1))) if w.any() else np.nan,
-        "roll_sd_deg": float(np.nanmean(esig[w, 0]) * RAD2DEG) if w.any() else np.nan,
-        "pitch_sd_deg": float(np.nanmean(esig[w, 1]) * RAD2DEG) if w.any() else np.nan,
-        "heading_sd_deg": float(np.nanmean(esig[w, 2]) * RAD2DEG) if w.any() else np.nan,
-        "innov_rms_m": float(rms(np.linalg.norm(solution.innovation[nis_ok], axis=1)))
-        if nis_ok.any() else np.nan,
-        "resid_rms_m": float(rms(np.linalg.norm(solution.residual[nis_ok], axis=1)))
-        if nis_ok.any() else np.nan,
+        "nis": _mean(nis_v) / 3,
+        "nees_full": _mean(full_nees(solution, err)[w]) / solution.model.n_states,
+        "pos_sd_m": _mean(np.linalg.norm(sig[w][:, POS], axis=1)),
+        "vel_sd_mps": _mean(np.linalg.norm(sig[w][:, VEL], axis=1)),
+        "roll_sd_deg": _mean(esig[w, 0]) * RAD2DEG,
+        "pitch_sd_deg": _mean(esig[w, 1]) * RAD2DEG,
+        "heading_sd_deg": _mean(esig[w, 2]) * RAD2DEG,
+        "innov_rms_m": _rms(np.linalg.norm(solution.innovation[nis_ok], axis=1)),
+        "resid_rms_m": _rms(np.linalg.norm(solution.residual[nis_ok], axis=1)),
     }
     series = {"t_s": t_rel, "nees_nav": e_nav / 9, "err": err, "nis": nis_v / 3}
     return row, series
