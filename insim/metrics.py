@@ -163,10 +163,6 @@ def euler_sigma(solution) -> np.ndarray:
     return np.sqrt(np.einsum("kii->ki", cov))
 
 
-def rms(x: np.ndarray, axis=0):
-    return np.sqrt(np.nanmean(np.asarray(x) ** 2, axis=axis))
-
-
 def _finite(x) -> np.ndarray:
     x = np.asarray(x, float).ravel()
     return x[np.isfinite(x)]

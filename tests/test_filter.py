@@ -196,8 +196,9 @@ def test_divergence_is_flagged_not_raised():
 def test_states_with_zero_variance_are_not_divergence():
     """A model block whose process is switched off (zero initial sd and noise, e.g. scale
     factors of an IMU without them) keeps zero variance; the run is not diverged."""
-    spec = _spec(duration=200.0, imu_spec=imu.ImuSpec.from_datasheet(
-        dict(bias_deg_per_h=0.1, arw_deg_per_sqrt_h=0.02), dict(bias_micro_g=100, vrw_m_per_s_per_sqrt_h=0.03)))
+    no_scale = imu.ImuSpec.from_datasheet(dict(bias_deg_per_h=0.1, arw_deg_per_sqrt_h=0.02),
+                                          dict(bias_micro_g=100, vrw_m_per_s_per_sqrt_h=0.03))
+    spec = _spec(duration=200.0, imu_spec=no_scale)
     sc, sol = _run(spec, "m12", 0, 0)
     assert not sol.diverged
     assert np.all(sol.sigma[:, sol.model.slice("gyro_scale")] == 0)

@@ -51,4 +51,10 @@ hydra:
     dir: multirun/${name}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
+    name: insim
     chdir: false
+  help:
+    app_name: insim
+    header: |-
+      insim: simulate aerial GPS/INS survey flights and compare loosely-coupled EKF models
+      over many seeds (see README.md). Default: the paper comparison (m6, m12, m15).
