@@ -11,7 +11,9 @@ predicted with the estimated lever arm and the update is done in Joseph form::
     H = [I, 0, [(C_bn l) x], 0 ..., -C_bn]
 
 (the lever-arm error is truth minus estimate, hence ``-C_bn``). The estimate is fed back
-(closed loop) and the error state reset to zero. Outages simply skip updates. A run whose
+(closed loop) and the error state reset to zero. Between updates the estimate of a
+Gauss-Markov state decays with its mean, ``x_est(t) = exp(-(t - t_k)/tau) x_est(t_k)``.
+Outages simply skip updates. A run whose
 covariance or state stops being finite, whose covariance gets a negative diagonal, or whose
 innovation exceeds 10 km, is stopped and flagged as diverged; what was recorded before stays
 valid.
@@ -27,6 +29,7 @@ from numba import njit
 
 from . import kalman
 from .error_state import (
+    P_GAUSS_MARKOV,
     Q_ACCEL_BIAS,
     Q_ACCEL_SCALE,
     Q_GYRO_BIAS,
@@ -133,6 +136,17 @@ def _kernel(nav0, dth_m, dv_m, imu_t, g_t, g_lla, g_sd, rec_idx, blk_off, blk_q,
                          blk_p, blk_tau)
                 kalman.transition(FT, Phi, w1)
                 kalman.propagate(P, Phi, FT, qc, sumT, w1, w2)
+                # the estimate of a Gauss-Markov state decays as its mean does; holding it
+                # would leave an unmodelled forcing -x_est/tau in the error dynamics
+                decayed = False
+                for b in range(len(blk_off)):
+                    if blk_p[b] == P_GAUSS_MARKOV:
+                        a = math.exp(-sumT / blk_tau[b])
+                        for i in range(3):
+                            est[blk_off[b] + i] *= a
+                        decayed = True
+                if decayed:
+                    comp = _compensation(est, blk_off, blk_q)
                 sumC[:, :] = 0.0
                 sumCf[:, :] = 0.0
                 sumCw[:, :] = 0.0

@@ -97,36 +97,41 @@ def test_covariance_propagation_rate_is_immaterial():
 
 def _consistency(n_runs, duration, rate):
     spec = _spec(duration=duration, rate=rate)
-    ne, ni = [], []
+    ne, ni, nf = [], [], []
     for r in range(n_runs):
         sc, sol = _run(spec, "m15", 1, r)
         assert not sol.diverged
         _, series = metrics.run_metrics(sol, sc)
         ne.append(series["nees_nav"])
         ni.append(series["nis"])
-    a_nees, a_nis = np.mean(ne, axis=0), np.mean(ni, axis=0)
-    lo, hi = metrics.chi2_band(n_runs, 9)
-    in_nees = np.mean((a_nees >= lo) & (a_nees <= hi))
-    lo, hi = metrics.chi2_band(n_runs, 3)
-    in_nis = np.mean((a_nis >= lo) & (a_nis <= hi))
-    return in_nees, in_nis
+        nf.append(metrics.full_nees(sol, series["err"]) / sol.model.n_states)
+
+    def inside(x, dof):
+        lo, hi = metrics.chi2_band(n_runs, dof)
+        a = np.mean(x, axis=0)
+        return np.mean((a >= lo) & (a <= hi))
+
+    return inside(ne, 9), inside(ni, 3), inside(nf, 27)
 
 
 def test_matched_model_is_consistent_fast():
-    """Matched m15, 20 seeds x 600 s at 100 Hz: run-averaged navigation ANEES and NIS inside
-    their two-sided 95 % chi-square bands at >= 90 % of GNSS epochs (ideal 95 %; measured
-    97.5 % and 96.2 %)."""
-    in_nees, in_nis = _consistency(20, 600.0, 100.0)
+    """Matched m15, 20 seeds x 600 s at 100 Hz: run-averaged navigation ANEES, NIS and the
+    full 27-state ANEES inside their two-sided 95 % chi-square bands at >= 90 % of GNSS
+    epochs (ideal 95 %; measured 97.3 %, 96.0 % and 97.5 %)."""
+    in_nees, in_nis, in_full = _consistency(20, 600.0, 100.0)
     assert in_nees >= 0.90
     assert in_nis >= 0.90
+    assert in_full >= 0.90
 
 
 @pytest.mark.slow
 def test_matched_model_is_consistent_full():
-    """Issue 3's acceptance test: 50 seeds, 1 h survey flight at 250 Hz, >= 90 % in band."""
-    in_nees, in_nis = _consistency(50, 3600.0, 250.0)
+    """Issue 3's acceptance test: 50 seeds, 1 h survey flight at 250 Hz, >= 90 % in band
+    (measured: navigation 96.2 %, NIS 94.8 %, full state 97.8 %)."""
+    in_nees, in_nis, in_full = _consistency(50, 3600.0, 250.0)
     assert in_nees >= 0.90
     assert in_nis >= 0.90
+    assert in_full >= 0.90
 
 
 def test_m6_is_overconfident_on_a_truth_with_scale_factors():
@@ -191,6 +196,20 @@ def test_divergence_is_flagged_not_raised():
     assert sol.diverged and 0 < sol.n_records < len(sol.time)
     row, _ = metrics.run_metrics(sol, sc)
     assert row["diverged"] and np.isfinite(row["pos_rms_m"])
+
+
+def test_gauss_markov_estimate_decays_between_updates():
+    """In an outage the m15 Gauss-Markov drift estimate follows its mean, exp(-dt/tau)
+    (holding it constant made the random-walk/Markov split 30-60 % overconfident over 1 h)."""
+    spec = _spec(duration=600.0, outages=[(300.0, 600.0)])
+    sc, sol = _run(spec, "m15", 3, 0, record_index=np.arange(0, 60001, 100))  # 1 Hz records
+    t = sol.time - sc.time[0]
+    gm = sol.estimate("gyro_bias", "gauss_markov")
+    i0, i1 = np.searchsorted(t, 300.0), np.searchsorted(t, 450.0)
+    assert t[i0] == pytest.approx(300.0) and t[i1] == pytest.approx(450.0)
+    tau = sol.model.blocks[4].tau
+    np.testing.assert_allclose(gm[i1], gm[i0] * np.exp(-(t[i1] - t[i0]) / tau), rtol=1e-9)
+    assert np.all(gm[i0] != 0)
 
 
 def test_states_with_zero_variance_are_not_divergence():
