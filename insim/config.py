@@ -398,18 +398,14 @@ def _replay(c, rate):
         _fail("data.init", "is required when no data.reference is given")
     spec = ReplaySpec(str(imu_path), str(gnss_path), str(ref_path) if ref_path else None,
                       d.start_s, d.end_s, init_t, float(rate), lever)
-    for key, path, table in (("data.imu", imu_path, "imu"), ("data.gnss", gnss_path, "gnss"),
-                             ("data.reference", ref_path, "reference")):
-        if path:
-            try:
-                from .datasets import read_table
-                read_table(path, table)
-            except DataError as e:
-                _fail(key, str(e))
     try:
         read_log(spec.imu, spec.gnss, spec.reference, spec.start_s, spec.end_s, spec.rate_hz)
-    except DataError as e:
-        _fail("data", str(e))
+    except DataError as e:  # name the key of the file the message is about
+        msg = str(e)
+        key = next((k for k, p in (("data.imu", spec.imu), ("data.gnss", spec.gnss),
+                                   ("data.reference", spec.reference)) if p and msg.startswith(p)),
+                   "data")
+        _fail(key, msg)
     return spec
 
 

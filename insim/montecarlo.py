@@ -128,6 +128,15 @@ def load_result(path: Path) -> dict | None:
         return None  # unreadable (e.g. foreign file): recompute
 
 
+def stored_fingerprint(path: Path) -> str | None:
+    """The fingerprint of a stored result, reading nothing else (None if unreadable)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return str(z["_fingerprint"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 def write_csv(df: pd.DataFrame, path: Path) -> None:
     _atomic(Path(path), lambda tmp: df.to_csv(tmp, index=False, float_format="%.10g"))
 
@@ -162,14 +171,11 @@ def missing(spec: StudySpec, out_dir: Path) -> dict[int, list[str]]:
     """Runs still to compute: {run: [models]} (stored results with a foreign fingerprint or
     unreadable files count as missing)."""
     todo: dict[int, list[str]] = {}
+    fps = {m: fingerprint(spec, m) for m in spec.models}
     for run in range(spec.seeds):
         for name in spec.models:
             p = run_path(out_dir, name, run)
-            ok = False
-            if p.exists():
-                r = load_result(p)
-                ok = r is not None and r["fingerprint"] == fingerprint(spec, name)
-            if not ok:
+            if not (p.exists() and stored_fingerprint(p) == fps[name]):
                 todo.setdefault(run, []).append(name)
     return todo
 
