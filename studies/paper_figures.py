@@ -22,7 +22,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from insim import cli, montecarlo, plots, report
+from insim.experiments import cli, montecarlo, plots, report
 
 
 def task(spec, cfg, out_dir: Path) -> None:

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from insim.trajectory import Motion
+from insim.simulation.trajectory import Motion
 
 
 class Static:

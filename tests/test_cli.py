@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from insim import cli, config, montecarlo
+from insim.experiments import cli, config, montecarlo
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["seeds=3", "trajectory.duration_s=240", "trajectory.lead_in_s=20", "imu.rate_hz=100",

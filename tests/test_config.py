@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_module
 
-from insim import config
-from insim.trajectory import SurveyStrips, write_trajectory_csv
+from insim.experiments import config
+from insim.simulation.survey import SurveyStrips
+from insim.simulation.trajectory import write_trajectory_csv
 
 CONF = Path(__file__).resolve().parents[1] / "insim" / "conf"
 
@@ -25,11 +26,11 @@ def _compose(overrides):
 @pytest.fixture(scope="module")
 def small_log(tmp_path_factory):
     """A 60 s exported scenario to replay."""
-    from insim import datasets, scenario
+    from insim.simulation import replay, scenario
 
     spec = scenario.ScenarioSpec(scenario.TrajectorySpec("survey_strips", (("duration_s", 60.0),)))
     d = tmp_path_factory.mktemp("log")
-    return datasets.export_scenario(scenario.build(spec, 0, 0), d)["scenario"]
+    return replay.export_scenario(scenario.build(spec, 0, 0), d)["scenario"]
 
 
 @pytest.mark.parametrize(

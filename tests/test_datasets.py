@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from insim import datasets
+from insim.formats import logs as datasets
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -164,7 +164,7 @@ def test_replay_of_a_bad_file_stops_before_work(tmp_path, exported):
 def test_replay_needs_files():
     from hydra import compose, initialize_config_module
 
-    from insim import config
+    from insim.experiments import config
 
     with initialize_config_module("insim.conf", version_base="1.3"):
         cfg = compose("config", overrides=["experiment=replay"])

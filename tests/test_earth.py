@@ -8,7 +8,7 @@ gamma_e = 9.7803267715, gamma_p = 9.8321863685) gives 9.806199203 m/s^2 at 45 de
 import numpy as np
 import pytest
 
-from insim import earth
+from insim.base import earth
 
 
 def test_defined_and_derived_constants():

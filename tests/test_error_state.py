@@ -3,12 +3,15 @@
 import numpy as np
 import pytest
 
-from insim import earth, error_state, filter, imu, strapdown, units
-from insim.rotations import euler_to_dcm, quat_to_dcm, skew, small_angle_error
-from insim.scenario import perturb_nav
-from insim.trajectory import SurveyStrips, exact_imu
+from insim.base import earth, sensors, units
+from insim.base.rotations import euler_to_dcm, quat_to_dcm, skew, small_angle_error
+from insim.navigation import ekf as filter
+from insim.navigation import error_state, strapdown
+from insim.simulation.scenario import perturb_nav
+from insim.simulation.survey import SurveyStrips
+from insim.simulation.trajectory import exact_imu
 
-TUNING = imu.ImuSpec.from_datasheet(
+TUNING = sensors.ImuSpec.from_datasheet(
     dict(bias_deg_per_h=0.1, rw_deg_per_h_per_sqrt_h=0.01, gm_sd_deg_per_h=0.05, gm_tau_s=20.0,
          arw_deg_per_sqrt_h=0.02, scale_ppm=300),
     dict(bias_micro_g=100, rw_micro_g_per_sqrt_h=10, vrw_m_per_s_per_sqrt_h=0.03, scale_ppm=300),

@@ -4,12 +4,15 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from insim import error_state as es
-from insim import filter as F
-from insim import gnss, imu, kalman, metrics
-from insim import scenario as S
+from insim.analysis import metrics
+from insim.base import sensors
+from insim.navigation import ekf as F
+from insim.navigation import error_state as es
+from insim.navigation import kalman
+from insim.simulation import gnss
+from insim.simulation import scenario as S
 
-MATCHED_IMU = imu.ImuSpec.from_datasheet(
+MATCHED_IMU = sensors.ImuSpec.from_datasheet(
     dict(bias_deg_per_h=0.1, rw_deg_per_h_per_sqrt_h=0.02, gm_sd_deg_per_h=0.1, gm_tau_s=300,
          arw_deg_per_sqrt_h=0.02, scale_ppm=300),
     dict(bias_micro_g=100, rw_micro_g_per_sqrt_h=20, vrw_m_per_s_per_sqrt_h=0.03, scale_ppm=300),
@@ -151,7 +154,7 @@ def test_m6_is_overconfident_on_a_truth_with_scale_factors():
 
 def test_zero_errors_reproduce_the_truth():
     spec = S.ScenarioSpec(S.TrajectorySpec("survey_strips", (("duration_s", 1800.0),)), 250.0,
-                          imu.ImuSpec(), gnss.GnssSpec(rate_hz=0.0), nav_sd=(0.0,) * 9,
+                          sensors.ImuSpec(), gnss.GnssSpec(rate_hz=0.0), nav_sd=(0.0,) * 9,
                           lever_arm_sd=0.0)
     sc, sol = _run(spec, "m6", 0, 0, tuning=MATCHED_IMU)
     err = metrics.errors(sol, sc)
@@ -215,7 +218,7 @@ def test_gauss_markov_estimate_decays_between_updates():
 def test_states_with_zero_variance_are_not_divergence():
     """A model block whose process is switched off (zero initial sd and noise, e.g. scale
     factors of an IMU without them) keeps zero variance; the run is not diverged."""
-    no_scale = imu.ImuSpec.from_datasheet(dict(bias_deg_per_h=0.1, arw_deg_per_sqrt_h=0.02),
+    no_scale = sensors.ImuSpec.from_datasheet(dict(bias_deg_per_h=0.1, arw_deg_per_sqrt_h=0.02),
                                           dict(bias_micro_g=100, vrw_m_per_s_per_sqrt_h=0.03))
     spec = _spec(duration=200.0, imu_spec=no_scale)
     sc, sol = _run(spec, "m12", 0, 0)

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 from conftest import Static
 
-from insim import earth, gnss
+from insim.base import earth
+from insim.simulation import gnss
 
 
 def test_epochs_rate_offset_and_outages():

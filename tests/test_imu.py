@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from insim import imu, units
+from insim.base import sensors, units
+from insim.simulation import imu
 
 
 def test_allan_deviation_matches_allantools(rng):
@@ -33,7 +34,7 @@ def test_allan_deviation_of_simulated_noise(spec, rate_hz, hours, taus):
     configured processes (IEEE 952 Annex C): within 10 % at every listed cluster time, with
     records long enough that the estimate's own relative sd (1/sqrt(2 (N/m - 1)) per axis,
     three axes averaged) is below 3 %."""
-    s = imu.SensorSpec(**spec)
+    s = sensors.SensorSpec(**spec)
     dt = 1.0 / rate_hz
     n = int(hours * 3600 * rate_hz)
     err = imu.draw_errors(s, n, dt, np.random.default_rng(7))
@@ -45,7 +46,7 @@ def test_allan_deviation_of_simulated_noise(spec, rate_hz, hours, taus):
 
 def test_arw_read_at_one_second(rng):
     """ARW is the Allan deviation at T = 1 s of white rate noise (within 3 %)."""
-    s = imu.SensorSpec(white=0.05 * units.DEG_PER_SQRT_H)
+    s = sensors.SensorSpec(white=0.05 * units.DEG_PER_SQRT_H)
     n, dt = 720000, 1 / 200
     meas = imu.corrupt(np.zeros((n, 3)), imu.draw_errors(s, n, dt, rng), s, dt, rng)
     _, ad = imu.allan_deviation(meas / dt, dt, taus=[1.0])
@@ -78,7 +79,7 @@ def test_random_walk_variance_independent_of_rate(rate_hz):
 
 
 def test_deterministic_errors_enter_as_specified(rng):
-    spec = imu.SensorSpec(bias_sd=1e-3, scale_sd=1e-3, misalign_sd=1e-4)
+    spec = sensors.SensorSpec(bias_sd=1e-3, scale_sd=1e-3, misalign_sd=1e-4)
     n, dt = 1000, 0.01
     err = imu.draw_errors(spec, n, dt, rng)
     x = rng.normal(size=(n, 3))
@@ -89,7 +90,7 @@ def test_deterministic_errors_enter_as_specified(rng):
 
 
 def test_quantisation_keeps_the_residual(rng):
-    spec = imu.SensorSpec(quantum=1e-3)
+    spec = sensors.SensorSpec(quantum=1e-3)
     x = rng.normal(size=(5000, 3)) * 1e-2
     out = imu.corrupt(x, imu.draw_errors(spec, 5000, 0.01, rng), spec, 0.01, rng)
     assert np.allclose(np.round(out / 1e-3), out / 1e-3)
@@ -99,16 +100,16 @@ def test_quantisation_keeps_the_residual(rng):
 def test_simulate_is_reproducible_and_streams_are_independent():
     g = dict(bias_deg_per_h=0.1, arw_deg_per_sqrt_h=0.02)
     a1 = imu.simulate(np.zeros((100, 3)), np.zeros((100, 3)),
-                      imu.ImuSpec.from_datasheet(g, dict(bias_micro_g=100)), 0.01,
+                      sensors.ImuSpec.from_datasheet(g, dict(bias_micro_g=100)), 0.01,
                       np.random.default_rng(3))
     a2 = imu.simulate(np.zeros((100, 3)), np.zeros((100, 3)),
-                      imu.ImuSpec.from_datasheet(g, dict(bias_micro_g=100, scale_ppm=50)), 0.01,
+                      sensors.ImuSpec.from_datasheet(g, dict(bias_micro_g=100, scale_ppm=50)), 0.01,
                       np.random.default_rng(3))
     np.testing.assert_array_equal(a1[0], a2[0])  # accelerometer change leaves gyros alone
 
 
 def test_datasheet_units():
-    spec = imu.ImuSpec.from_datasheet(dict(bias_deg_per_h=1.0, arw_deg_per_sqrt_h=1.0),
+    spec = sensors.ImuSpec.from_datasheet(dict(bias_deg_per_h=1.0, arw_deg_per_sqrt_h=1.0),
                                       dict(bias_micro_g=1.0, scale_ppm=1.0))
     assert spec.gyro.bias_sd == pytest.approx(np.pi / 180 / 3600)
     assert spec.gyro.white == pytest.approx(np.pi / 180 / 60)
@@ -118,6 +119,6 @@ def test_datasheet_units():
 
 def test_bad_spec():
     with pytest.raises(ValueError, match="`bias_sd` must be finite and non-negative"):
-        imu.SensorSpec(bias_sd=-1.0)
+        sensors.SensorSpec(bias_sd=-1.0)
     with pytest.raises(ValueError, match="`gm_tau` must be positive"):
-        imu.SensorSpec(gm_tau=0.0)
+        sensors.SensorSpec(gm_tau=0.0)

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from insim import montecarlo
+from insim.experiments import montecarlo
 
 
 def _runs(rng, n=12):

@@ -1,6 +1,6 @@
 import numpy as np
 
-from insim import rotations as r
+from insim.base import rotations as r
 
 
 def _random_rph(rng, n=500):

@@ -3,8 +3,9 @@ import pytest
 from conftest import Static
 from scipy.optimize import curve_fit
 
-from insim import earth, rotations, strapdown, units
-from insim.trajectory import exact_imu
+from insim.base import earth, rotations, units
+from insim.navigation import strapdown
+from insim.simulation.trajectory import exact_imu
 
 
 @pytest.mark.parametrize("rph_deg", [(0, 0, 0), (10, -5, 130)])

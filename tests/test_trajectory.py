@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from insim import earth, rotations, strapdown
-from insim.trajectory import (
+from insim.base import earth, rotations
+from insim.navigation import strapdown
+from insim.simulation.survey import RampProfile, SurveyStrips
+from insim.simulation.trajectory import (
     FileTrajectory,
-    RampProfile,
-    SurveyStrips,
     body_rates,
     exact_imu,
     write_trajectory_csv,
@@ -123,7 +123,7 @@ def test_file_trajectory_round_trip_and_zero_test(tmp_path):
     ],
 )
 def test_bad_trajectory_files(tmp_path, content, message):
-    from insim.trajectory import TRAJECTORY_COLUMNS
+    from insim.simulation.trajectory import TRAJECTORY_COLUMNS
 
     path = tmp_path / "ref.csv"
     path.write_text(content.replace("HEADER", ",".join(TRAJECTORY_COLUMNS)))

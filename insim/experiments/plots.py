@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from . import earth, units
+from ..base import earth, units
 
 MODEL_COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
 STYLE = {"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}
@@ -185,14 +185,14 @@ def _track(spec):
     """(time from start s, lla) of the flown track at about 1 Hz: the truth of a simulation,
     or a replayed log's reference (its GNSS positions if it has none)."""
     if spec.replay is not None:
-        from .datasets import replay_scenario
+        from ..simulation.replay import replay_scenario
 
         sc = replay_scenario(spec.replay)
         if sc.truth is None:
             return sc.gnss.time - sc.time[0], sc.gnss.lla
         truth = sc.truth
     else:
-        from .scenario import truth_for
+        from ..simulation.scenario import truth_for
 
         _, truth = truth_for(spec.scenario)
     step = max(1, int(round(1.0 / np.median(np.diff(truth.time[:100])))))

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .error_state import QUANTITIES
+from ..navigation.error_state import QUANTITIES
 
 ACCURACY_ROWS = [
     # label, runs.csv column, scale, unit

@@ -27,8 +27,9 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from . import filter as nav_filter
-from . import metrics, scenario
+from ..analysis import metrics
+from ..navigation import ekf as nav_filter
+from ..simulation import scenario
 from .config import StudySpec, fingerprint
 
 RUN_COLUMNS = ["model", "seed", "pos_rms_m", "pos_max_m", "vel_rms_mps", "roll_rms_deg",
@@ -77,9 +78,9 @@ def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict:
     """Realise run ``run`` (or load the replayed log) and run the given models on it;
     returns {model: result}."""
     if spec.replay is not None:
-        from . import datasets
+        from ..simulation.replay import replay_scenario
 
-        sc = datasets.replay_scenario(spec.replay)
+        sc = replay_scenario(spec.replay)
     else:
         sc = scenario.build(spec.scenario, spec.seed, run)
     out = {}

@@ -39,8 +39,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from . import earth
-from .imu import ImuSpec
+from ..base import earth
+from ..base.sensors import ImuSpec
 
 POS, VEL, ATT = slice(0, 3), slice(3, 6), slice(6, 9)
 NAV = slice(0, 9)

@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from . import earth
-from .error_state import ATT, NAV, POS, VEL
-from .filter import nearest_index
-from .rotations import dcm_to_euler, euler_to_dcm, small_angle_error
+from ..base import earth
+from ..base.rotations import dcm_to_euler, euler_to_dcm, small_angle_error
+from ..navigation.ekf import nearest_index
+from ..navigation.error_state import ATT, NAV, POS, VEL
 
 RAD2DEG = 180.0 / np.pi
 

@@ -17,10 +17,11 @@ import numpy as np
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from . import error_state, units
-from .gnss import GnssSpec
-from .imu import DATASHEET_KEYS, ImuSpec
-from .scenario import ScenarioSpec, TrajectorySpec
+from ..base import units
+from ..base.sensors import DATASHEET_KEYS, ImuSpec
+from ..navigation import error_state
+from ..simulation.gnss import GnssSpec
+from ..simulation.scenario import ScenarioSpec, TrajectorySpec
 
 
 class ConfigError(ValueError):
@@ -365,7 +366,8 @@ def validate(cfg: Any) -> StudySpec:
 
 def _replay(c, rate):
     """Check a replay's files (before any work) and build its ReplaySpec."""
-    from .datasets import DataError, ReplaySpec, read_log, read_scenario_yaml
+    from ..formats.logs import DataError, read_log, read_scenario_yaml
+    from ..simulation.replay import ReplaySpec
 
     d = c.data
     imu_path, gnss_path, ref_path, init = d.imu, d.gnss, d.reference, d.init

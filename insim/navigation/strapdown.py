@@ -29,8 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from . import earth
-from .rotations import dcm_to_quat, quat_to_dcm
+from ..base import earth
+from ..base.rotations import dcm_to_quat, quat_to_dcm
 
 
 @njit(cache=True)

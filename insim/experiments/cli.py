@@ -68,11 +68,11 @@ def _experiment(spec, cfg, out_dir: Path):
     from . import montecarlo, report
 
     if spec.kind == "export":
-        from . import datasets, scenario
+        from ..simulation import replay, scenario
 
         e = spec.export
         sc = scenario.build(spec.scenario, spec.seed, e["run"])
-        paths = datasets.export_scenario(sc, out_dir, e["format"], e["reference_rate_hz"],
+        paths = replay.export_scenario(sc, out_dir, e["format"], e["reference_rate_hz"],
                                          spec.imu_datasheet)
         print(f"insim export: run {e['run']} of seed {spec.seed} -> "
               + ", ".join(str(p) for p in paths.values()))

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..base.rotations import quat_to_dcm
 from . import kalman
 from .error_state import (
     P_GAUSS_MARKOV,
@@ -38,7 +39,6 @@ from .error_state import (
     FilterModel,
     build_FT,
 )
-from .rotations import quat_to_dcm
 from .strapdown import quat_dcm, quat_mult, radii, rotvec_quat, step
 
 STATUS_OK, STATUS_DIVERGED = 0, 1

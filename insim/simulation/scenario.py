@@ -17,9 +17,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import earth, gnss, imu, strapdown
-from .rotations import euler_to_dcm, rotvec_to_dcm
-from .trajectory import FileTrajectory, SurveyStrips, Truth, exact_imu
+from ..base import earth
+from ..base.rotations import euler_to_dcm, rotvec_to_dcm
+from ..base.sensors import ImuSpec
+from ..navigation import strapdown
+from . import gnss, imu
+from .survey import SurveyStrips
+from .trajectory import FileTrajectory, Truth, exact_imu
 
 
 @dataclass(frozen=True)
@@ -49,7 +53,7 @@ class ScenarioSpec:
 
     trajectory: TrajectorySpec = field(default_factory=TrajectorySpec)
     imu_rate_hz: float = 250.0
-    imu: imu.ImuSpec = field(default_factory=imu.ImuSpec)
+    imu: ImuSpec = field(default_factory=ImuSpec)
     gnss: gnss.GnssSpec = field(default_factory=gnss.GnssSpec)
     nav_sd: tuple = (0.1, 0.1, 0.1, 0.05, 0.05, 0.05, 1.7e-4, 1.7e-4, 8.7e-4)
     lever_arm_sd: float = 0.02

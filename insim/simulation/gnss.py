@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import earth
-from .rotations import euler_to_dcm
+from ..base import earth
+from ..base.rotations import euler_to_dcm
 
 
 @dataclass

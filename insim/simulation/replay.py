@@ -1,0 +1,117 @@
+"""Scenarios from recorded logs, and simulated scenarios written out as logs.
+
+:func:`replay_scenario` turns a log (:mod:`insim.formats.logs`) into the same
+:class:`~insim.simulation.scenario.Scenario` a simulation produces, so every filter, metric,
+table and figure serves both; :func:`export_scenario` writes a simulated scenario as a log
+that another tool (or a replay) can read.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..formats.logs import DataError, Log, read_log, write_scenario_yaml, write_table
+
+
+def interpolate_reference(log: Log, t: np.ndarray):
+    """Reference (lla, vel_n, rph) at times t: linear in position and velocity, linear in
+    unwrapped Euler angles (exact at the reference's own samples)."""
+    lla = np.column_stack([np.interp(t, log.ref_time, log.ref_lla[:, i]) for i in range(3)])
+    vel = np.column_stack([np.interp(t, log.ref_time, log.ref_vel_n[:, i]) for i in range(3)])
+    unwrapped = np.unwrap(log.ref_rph, axis=0)
+    rph = np.column_stack([np.interp(t, log.ref_time, unwrapped[:, i]) for i in range(3)])
+    rph[:, 2] = (rph[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return lla, vel, rph
+
+
+@dataclass(frozen=True)
+class ReplaySpec:
+    """A log to replay (paths and options; hashable, cheap to send to workers).
+
+    ``init``: (lat, lon rad, h m, v_N, v_E, v_D m/s, roll, pitch, heading rad) of the
+    filter's initial estimate, or None to take it from the reference at the first sample.
+    """
+
+    imu: str
+    gnss: str
+    reference: str | None = None
+    start_s: float | None = None
+    end_s: float | None = None
+    init: tuple | None = None
+    rate_hz: float | None = None
+    lever_arm_b: tuple = (0.0, 0.0, 0.0)
+
+
+@functools.lru_cache(maxsize=2)
+def replay_scenario(spec: ReplaySpec):
+    """The :class:`insim.scenario.Scenario` of a log (cached per process)."""
+    from ..base.rotations import euler_to_dcm
+    from ..navigation.strapdown import pack
+    from .gnss import GnssMeasurements
+    from .scenario import Scenario
+    from .trajectory import Truth
+
+    log = read_log(spec.imu, spec.gnss, spec.reference, spec.start_s, spec.end_s, spec.rate_hz)
+    truth = None
+    if log.ref_time is not None:
+        lla, vel, rph = interpolate_reference(log, log.imu_time)
+        truth = Truth(log.imu_time, lla, vel, rph, None, None)
+    if spec.init is not None:
+        x = np.asarray(spec.init, float)
+        nav0 = pack(x[:3], x[3:6], euler_to_dcm(x[6:9]))
+    elif truth is not None:
+        nav0 = pack(truth.lla[0], truth.vel_n[0], euler_to_dcm(truth.rph[0]))
+    else:
+        raise DataError(f"{spec.imu}: the initial state needs `data.reference` or `data.init`")
+    meas = GnssMeasurements(log.gnss_time, log.gnss_lla, log.gnss_sd)
+    return Scenario(None, 0, 0, log.imu_time, truth, log.dtheta, log.dv, None, meas, None,
+                    np.asarray(spec.lever_arm_b, float), nav0, None)
+
+
+def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 10.0,
+                    imu_datasheet: dict | None = None) -> dict[str, Path]:
+    """Write a simulated scenario as a log: IMU increments, GNSS positions with their sds,
+    the truth as a reference trajectory (at ``reference_rate_hz``, on IMU samples), and
+    ``scenario.yaml`` with the sensor spec, lever arm and the filter's initial state."""
+    from ..base.rotations import dcm_to_euler, quat_to_dcm
+
+    out_dir = Path(out_dir)
+    ext = ".csv" if fmt == "csv" else ".txt"
+    paths = {k: out_dir / f"{k}{ext}" for k in ("imu", "gnss", "reference")}
+    write_table(paths["imu"], "imu", np.column_stack([sc.time[1:], sc.dtheta, sc.dv]))
+    g = sc.gnss
+    write_table(paths["gnss"], "gnss",
+                np.column_stack([g.time, np.degrees(g.lla[:, :2]), g.lla[:, 2], g.sd_ned]))
+    dt = float(np.median(np.diff(sc.time)))
+    step = max(1, int(round(1.0 / (reference_rate_hz * dt))))
+    idx = np.arange(0, len(sc.time), step)
+    if idx[-1] != len(sc.time) - 1:
+        idx = np.append(idx, len(sc.time) - 1)
+    tr = sc.truth
+    write_table(paths["reference"], "reference",
+                np.column_stack([np.zeros(len(idx)), tr.time[idx], np.degrees(tr.lla[idx, :2]),
+                                 tr.lla[idx, 2], tr.vel_n[idx], np.degrees(tr.rph[idx])]))
+    rph0 = dcm_to_euler(quat_to_dcm(sc.nav0[6:]))
+    init = {"lat_deg": float(np.degrees(sc.nav0[0])), "lon_deg": float(np.degrees(sc.nav0[1])),
+            "height_m": float(sc.nav0[2]), "vel_n_mps": float(sc.nav0[3]),
+            "vel_e_mps": float(sc.nav0[4]), "vel_d_mps": float(sc.nav0[5]),
+            "roll_deg": float(np.degrees(rph0[0])), "pitch_deg": float(np.degrees(rph0[1])),
+            "heading_deg": float(np.degrees(rph0[2]))}
+    meta = {
+        "imu_rate_hz": float(round(1.0 / dt, 9)),
+        "lever_arm_m": [float(x) for x in sc.lever_arm_nominal_b],
+        "true_lever_arm_m": [float(x) for x in sc.lever_arm_b],
+        "init": init,
+        "imu": imu_datasheet or {},
+        "files": {k: p.name for k, p in paths.items()},
+        "seed": int(sc.seed), "run": int(sc.run),
+    }
+    paths["scenario"] = out_dir / "scenario.yaml"
+    write_scenario_yaml(paths["scenario"], meta,
+                        "insim scenario export: replay it with\n"
+                        f"  insim experiment=replay data.scenario={paths['scenario']}")
+    return paths
