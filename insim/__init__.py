@@ -35,8 +35,7 @@ Plain-Python use::
     sc = scenario.build(scenario.ScenarioSpec(), seed=0, run=0)
     model = error_state.build_model("m12", error_state.PAPER_MODELS["m12"], sc.spec.imu,
                                     sc.spec.nav_sd, sc.spec.lever_arm_sd)
-    sol = filter.run(model, sc.nav0, sc.dtheta, sc.dv, sc.truth.dt, sc.truth.time[0],
-                     sc.gnss.time, sc.gnss.lla, sc.gnss.sd_ned, sc.lever_arm_nominal_b)
+    sol = ekf.run(model, sc.measurements)
     row, _ = metrics.run_metrics(sol, sc, skip_s=300)
 """
 

@@ -24,8 +24,7 @@ import time
 import numpy as np
 
 from insim.base import rotations, sensors
-from insim.navigation import ekf as filter
-from insim.navigation import error_state, strapdown
+from insim.navigation import ekf, error_state, strapdown
 from insim.simulation import gnss, imu, scenario
 from insim.simulation.survey import SurveyStrips
 from insim.simulation.trajectory import exact_imu
@@ -68,7 +67,7 @@ def main(duration_s: float = 3600.0, rate_hz: float = 250.0, repeats: int = 5) -
         scenario.TrajectorySpec("survey_strips", (("duration_s", duration_s),)), rate_hz, TACTICAL,
         gnss.GnssSpec(lever_arm_b=(0.3, 0.1, -1.2)))
     sc = scenario.build(spec, 0, 0)
-    n = len(sc.dtheta)
+    n = len(sc.measurements.dtheta)
     print("| step | median s | min s | max s | us per IMU sample |")
     print("|---|---|---|---|---|")
     for name, med, lo, hi in rows:
@@ -78,9 +77,7 @@ def main(duration_s: float = 3600.0, rate_hz: float = 250.0, repeats: int = 5) -
                                         spec.lever_arm_sd)
         for every, label in ((int(rate_hz / 10), "P at 10 Hz"), (1, "P every sample")):
             def run(model=model, every=every):
-                return filter.run(model, sc.nav0, sc.dtheta, sc.dv, sc.truth.dt, sc.truth.time[0],
-                                  sc.gnss.time, sc.gnss.lla, sc.gnss.sd_ned, sc.lever_arm_nominal_b,
-                                  cov_every=every)
+                return ekf.run(model, sc.measurements, cov_every=every)
             med, lo, hi = _median(run, repeats)
             print(f"| filter {name} ({model.n_states} states, {label}) | {med:.3f} | {lo:.3f} | "
                   f"{hi:.3f} | {med / n * 1e6:.3f} |")

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from insim.base import earth, sensors, units
+from insim.base.records import pack
 from insim.base.rotations import euler_to_dcm, quat_to_dcm, skew, small_angle_error
 from insim.navigation import ekf as filter
 from insim.navigation import error_state, strapdown
@@ -66,7 +67,7 @@ def jacobian_disagreement(flight, phase, cov_every, block, size):
     k0 = int(round((_phases(flight)[phase] - truth.time[0]) / truth.dt))
     k1 = k0 + 250
     dth, dv = truth.dtheta[k0:k1].copy(), truth.dv[k0:k1].copy()
-    nav_ref0 = strapdown.pack(truth.lla[k0], truth.vel_n[k0], euler_to_dcm(truth.rph[k0]))
+    nav_ref0 = pack(truth.lla[k0], truth.vel_n[k0], euler_to_dcm(truth.rph[k0]))
     dx0 = np.zeros(model.n_states)
     nav_err0 = np.zeros(9)
     size = np.asarray(size)

@@ -31,8 +31,7 @@ def _run(spec, name, seed, run, tuning=None, **kw):
     model = es.build_model(name, es.PAPER_MODELS[name], tuning or spec.imu, spec.nav_sd,
                            spec.lever_arm_sd)
     kw.setdefault("cov_every", max(1, int(spec.imu_rate_hz / 10)))
-    sol = F.run(model, sc.nav0, sc.dtheta, sc.dv, sc.truth.dt, sc.truth.time[0], sc.gnss.time,
-                sc.gnss.lla, sc.gnss.sd_ned, sc.lever_arm_nominal_b, **kw)
+    sol = F.run(model, sc.measurements, **kw)
     return sc, sol
 
 
@@ -165,9 +164,9 @@ def test_zero_errors_reproduce_the_truth():
 def test_outage_grows_and_update_shrinks_uncertainty():
     spec = _spec(duration=600.0, outages=[(300.0, 360.0)])
     sc, sol = _run(spec, "m12", 2, 0)
-    t = sol.gnss_time - sc.truth.time[0]
+    t = sol.gnss_time - sc.time[0]
     assert not np.any((t >= 300) & (t < 360))
-    rec_t = sol.time - sc.truth.time[0]
+    rec_t = sol.time - sc.time[0]
     s_before = sol.sigma[np.searchsorted(rec_t, 299.5), 0]
     s_after = sol.sigma[np.searchsorted(rec_t, 360.0), 0]
     assert s_after < s_before * 1.5
@@ -183,7 +182,7 @@ def test_epochs_between_imu_samples_are_split():
     for r in range(5):
         sc, sol = _run(spec, "m15", 9, r)
         assert not sol.diverged
-        assert np.allclose((sol.gnss_time - sc.truth.time[0]) % 1.0, 0.0043)
+        assert np.allclose((sol.gnss_time - sc.time[0]) % 1.0, 0.0043)
         nis.append(np.nanmean(metrics.nis(sol)) / 3)
     assert 0.75 < np.mean(nis) < 1.33
 
@@ -191,11 +190,9 @@ def test_epochs_between_imu_samples_are_split():
 def test_divergence_is_flagged_not_raised():
     spec = _spec(duration=120.0)
     sc = S.build(spec, 0, 0)
-    lla = sc.gnss.lla.copy()
-    lla[50:, 0] += 0.01  # 60 km jump
+    sc.measurements.gnss.lla[50:, 0] += 0.01  # 60 km jump
     model = es.build_model("m6", es.PAPER_MODELS["m6"], spec.imu, spec.nav_sd, 0.02)
-    sol = F.run(model, sc.nav0, sc.dtheta, sc.dv, sc.truth.dt, sc.truth.time[0], sc.gnss.time,
-                lla, sc.gnss.sd_ned, sc.lever_arm_nominal_b)
+    sol = F.run(model, sc.measurements)
     assert sol.diverged and 0 < sol.n_records < len(sol.time)
     row, _ = metrics.run_metrics(sol, sc)
     assert row["diverged"] and np.isfinite(row["pos_rms_m"])
@@ -243,5 +240,4 @@ def test_solution_accessors():
     with pytest.raises(KeyError, match="no accel_gm"):
         sol.estimate("accel_gm")
     with pytest.raises(ValueError, match="`cov_every`"):
-        F.run(sol.model, sc.nav0, sc.dtheta, sc.dv, 0.01, 0.0, [], np.zeros((0, 3)),
-              np.zeros((0, 3)), np.zeros(3), cov_every=0)
+        F.run(sol.model, sc.measurements, cov_every=0)

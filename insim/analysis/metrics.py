@@ -20,7 +20,6 @@ from scipy import stats
 
 from ..base import earth
 from ..base.rotations import dcm_to_euler, euler_to_dcm, small_angle_error
-from ..navigation.ekf import nearest_index
 from ..navigation.error_state import ATT, NAV, POS, VEL
 
 RAD2DEG = 180.0 / np.pi
@@ -50,14 +49,15 @@ def true_sensor_state(solution, scenario, index) -> np.ndarray:
     model = solution.model
     k = np.maximum(np.asarray(index) - 1, 0)
     out = np.zeros((len(k), model.n_states))
-    if scenario.imu_errors is None:  # a recorded log: the sensor errors are unknown
+    if scenario.reference.imu_errors is None:  # a recorded log: the sensor errors are unknown
         out[:, 9:] = np.nan
         return out
     for b, o in zip(model.blocks, model.offsets, strict=True):
         if b.quantity == "lever_arm":
-            out[:, o:o + 3] = scenario.lever_arm_b
+            out[:, o:o + 3] = scenario.reference.lever_arm_b
             continue
-        e = scenario.imu_errors.gyro if b.quantity.startswith("gyro") else scenario.imu_errors.accel
+        errs = scenario.reference.imu_errors
+        e = errs.gyro if b.quantity.startswith("gyro") else errs.accel
         if b.quantity.endswith("scale"):
             out[:, o:o + 3] = e.scale
         elif b.process == "gauss_markov":
@@ -72,13 +72,13 @@ def true_sensor_state(solution, scenario, index) -> np.ndarray:
 def errors(solution, scenario) -> Errors:
     """Errors of a run against its scenario's truth at the record times (all NaN when the
     scenario has no truth, e.g. a log replayed without a reference)."""
-    truth = scenario.truth
+    truth = scenario.reference.truth
     if truth is None:
         m = len(solution.time)
         nan = np.full((m, 9), np.nan)
         return Errors(solution.time, nan, nan[:, :3], np.full((m, solution.model.n_states), np.nan),
                       np.arange(m) < solution.n_records)
-    idx = nearest_index(truth.time, solution.time)
+    idx = solution.record_index
     m = len(idx)
     valid = np.arange(m) < solution.n_records
     lla_t, vel_t = truth.lla[idx], truth.vel_n[idx]

@@ -50,17 +50,17 @@ def _series(sol, sc, row_series, full: bool) -> dict:
         nav_err=err.nav, rph_err=err.rph, sigma=sol.sigma, rph_sigma=metrics.euler_sigma(sol),
         innovation=sol.innovation, innovation_sd=np.sqrt(np.einsum("kii->ki", sol.S)),
         residual=sol.residual)
-    idx = nav_filter.nearest_index(sc.time, sol.time)
+    idx = sol.record_index
     for q in ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "lever_arm"):
         if sol.model.has(q):
             out[f"est_{q}"] = sol.estimate(q)
             out[f"sd_{q}"] = np.sqrt(sum(np.einsum("kii->ki", sol.P[:, s, s])
                                          for s in _all_slices(sol.model, q)))
-            if sc.imu_errors is None:
+            if sc.reference.imu_errors is None:
                 continue
-            e = sc.imu_errors.gyro if q.startswith("gyro") else sc.imu_errors.accel
+            e = sc.reference.imu_errors.gyro if q.startswith("gyro") else sc.reference.imu_errors.accel
             if q == "lever_arm":
-                out[f"true_{q}"] = np.broadcast_to(sc.lever_arm_b, out[f"est_{q}"].shape)
+                out[f"true_{q}"] = np.broadcast_to(sc.reference.lever_arm_b, out[f"est_{q}"].shape)
             elif q.endswith("scale"):
                 out[f"true_{q}"] = np.broadcast_to(e.scale, out[f"est_{q}"].shape)
             else:
@@ -86,9 +86,7 @@ def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict:
     out = {}
     for name in models:
         model = spec.models[name]
-        sol = nav_filter.run(model, sc.nav0, sc.dtheta, sc.dv, None, None,
-                             sc.gnss.time, sc.gnss.lla, sc.gnss.sd_ned, sc.lever_arm_nominal_b,
-                             cov_every=spec.cov_every, time=sc.time)
+        sol = nav_filter.run(model, sc.measurements, cov_every=spec.cov_every)
         row, ser = metrics.run_metrics(sol, sc, spec.skip_s)
         row.update(model=name, seed=run, n_states=model.n_states, base_seed=spec.seed)
         out[name] = {"row": row, "series": _series(sol, sc, ser, full)}

@@ -188,9 +188,10 @@ def _track(spec):
         from ..simulation.replay import replay_scenario
 
         sc = replay_scenario(spec.replay)
-        if sc.truth is None:
-            return sc.gnss.time - sc.time[0], sc.gnss.lla
-        truth = sc.truth
+        if sc.reference.truth is None:
+            g = sc.measurements.gnss
+            return g.time - sc.time[0], g.lla
+        truth = sc.reference.truth
     else:
         from ..simulation.scenario import truth_for
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..base.records import NAV_LLA, NAV_QUAT, NAV_SIZE, NAV_VEL, Measurements
 from ..base.rotations import quat_to_dcm
 from . import kalman
 from .error_state import (
@@ -225,7 +226,8 @@ def _kernel(nav0, dth_m, dv_m, imu_t, g_t, g_lla, g_sd, rec_idx, blk_off, blk_q,
 class Solution:
     """What one filter run returns.
 
-    At record times (``time`` (m,), by default the GNSS epochs or 1 Hz): ``lla``, ``vel_n``
+    At record times (``time`` (m,), by default the GNSS epochs or 1 Hz; ``record_index`` (m,)
+    the IMU sample index of each record): ``lla``, ``vel_n``
     (m, 3), ``q_bn`` (m, 4), ``P`` (m, n, n) after any update at that time, ``sensor``
     (m, n) the accumulated sensor/lever-arm estimates (zeros in the navigation slots).
     At GNSS epochs (``gnss_time`` (g,)): ``innovation`` (g, 3) in m (NED), its covariance
@@ -235,6 +237,7 @@ class Solution:
 
     model: FilterModel
     time: np.ndarray
+    record_index: np.ndarray
     lla: np.ndarray
     vel_n: np.ndarray
     q_bn: np.ndarray
@@ -268,36 +271,30 @@ class Solution:
         return out
 
 
-def run(model: FilterModel, nav0, dtheta, dv, dt: float | None, t0: float | None, gnss_time, gnss_lla,
-        gnss_sd, lever_arm_b, record_index=None, cov_every: int = 25, time=None) -> Solution:
-    """Run the filter over measured increments and GNSS antenna positions.
+def run(model: FilterModel, measurements: Measurements, record_index=None,
+        cov_every: int = 25) -> Solution:
+    """Run the filter over one run's measurements.
 
     Parameters
     ----------
     model : FilterModel
-    nav0 : (10,) initial navigation estimate at ``t0`` (``strapdown.pack``).
-    dtheta, dv : (n, 3) measured increments (rad, m/s), intervals ending at ``t0 + k dt``.
-    gnss_time : (g,) s; gnss_lla : (g, 3); gnss_sd : (g, 3) m (R = diag(sd^2)).
-    lever_arm_b : (3,) nominal lever arm the filter starts from.
+    measurements : Measurements
+        IMU sample times and increments, GNSS antenna positions with their sds, the nominal
+        lever arm and the initial navigation estimate (what a filter may see, nothing else).
     record_index : IMU sample indices (0..n) at which to record; default: the sample nearest
         each GNSS epoch, or every second without GNSS.
     cov_every : covariance propagation every this many IMU samples (and at each update).
-    time : optional (n + 1,) actual sample times (recorded logs with jitter); overrides
-        ``dt`` and ``t0``.
     """
     if cov_every < 1:
         raise ValueError("`cov_every` must be a positive integer")
-    dtheta = np.ascontiguousarray(dtheta, float)
-    dv = np.ascontiguousarray(dv, float)
+    m_ = measurements
+    dtheta = np.ascontiguousarray(m_.dtheta, float)
+    dv = np.ascontiguousarray(m_.dv, float)
     n = len(dtheta)
-    if time is None:
-        if dt is None or t0 is None:
-            raise ValueError("give `dt` and `t0`, or `time`")
-        time = t0 + dt * np.arange(n + 1)
-    time = np.ascontiguousarray(time, float)
-    if time.shape != (n + 1,) or np.any(np.diff(time) <= 0):
-        raise ValueError("`time` must be n + 1 increasing sample times")
-    gnss_time = np.ascontiguousarray(gnss_time, float)
+    time = np.ascontiguousarray(m_.time, float)
+    if np.any(np.diff(time) <= 0):
+        raise ValueError("`time` must increase")
+    gnss_time = np.ascontiguousarray(m_.gnss.time, float)
     if record_index is None:
         if len(gnss_time):
             record_index = nearest_index(time, gnss_time)
@@ -307,21 +304,21 @@ def run(model: FilterModel, nav0, dtheta, dv, dt: float | None, t0: float | None
     record_index = np.unique(np.clip(np.asarray(record_index, np.int64), 0, n))
     off, qid, pid, tau, qc, P0 = model.arrays()
     ns, m, g = model.n_states, len(record_index), len(gnss_time)
-    out_nav = np.full((m, 10), np.nan)
+    out_nav = np.full((m, NAV_SIZE), np.nan)
     out_P = np.full((m, ns, ns), np.nan)
     out_est = np.full((m, ns), np.nan)
     out_z = np.full((g, 3), np.nan)
     out_S = np.full((g, 3, 3), np.nan)
     out_res = np.full((g, 3), np.nan)
     status, k_done, _ = _kernel(
-        np.asarray(nav0, float), dtheta, dv, time, gnss_time,
-        np.ascontiguousarray(gnss_lla, float), np.ascontiguousarray(gnss_sd, float),
-        record_index, off, qid, pid, tau, qc, P0, np.asarray(lever_arm_b, float), int(cov_every),
+        np.asarray(m_.nav0, float), dtheta, dv, time, gnss_time,
+        np.ascontiguousarray(m_.gnss.lla, float), np.ascontiguousarray(m_.gnss.sd_ned, float),
+        record_index, off, qid, pid, tau, qc, P0, np.asarray(m_.lever_arm_b, float), int(cov_every),
         out_nav, out_P, out_est, out_z, out_S, out_res)
     n_valid = int(np.sum(record_index <= k_done)) if status == STATUS_DIVERGED else m
-    return Solution(model, time[record_index], out_nav[:, :3], out_nav[:, 3:6], out_nav[:, 6:],
-                    out_P, out_est, gnss_time, out_z, out_S, out_res,
-                    bool(status == STATUS_DIVERGED), n_valid)
+    return Solution(model, time[record_index], record_index, out_nav[:, NAV_LLA],
+                    out_nav[:, NAV_VEL], out_nav[:, NAV_QUAT], out_P, out_est, gnss_time, out_z,
+                    out_S, out_res, bool(status == STATUS_DIVERGED), n_valid)
 
 
 def nearest_index(time: np.ndarray, t: np.ndarray) -> np.ndarray:

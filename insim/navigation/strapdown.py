@@ -30,7 +30,8 @@ import numpy as np
 from numba import njit
 
 from ..base import earth
-from ..base.rotations import dcm_to_quat, quat_to_dcm
+from ..base.records import pack
+from ..base.rotations import quat_to_dcm
 
 
 @njit(cache=True)
@@ -202,11 +203,6 @@ class NavSolution:
     @property
     def C_bn(self) -> np.ndarray:
         return quat_to_dcm(self.q_bn)
-
-
-def pack(lla, vel_n, C_bn) -> np.ndarray:
-    """Navigation state array (10,) from position, velocity and ``C_bn``."""
-    return np.concatenate([np.asarray(lla, float), np.asarray(vel_n, float), dcm_to_quat(C_bn)])
 
 
 def mechanize(lla0, vel0_n, C_bn0, dtheta, dv, dt: float) -> NavSolution:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..base import earth
+from ..base.records import GnssMeasurements
 from ..base.rotations import euler_to_dcm
 
 
@@ -38,15 +39,6 @@ class GnssSpec:
             raise ValueError("`gm_sd_ned` must be three non-negative values")
         if len(self.lever_arm_b) != 3:
             raise ValueError("`lever_arm_b` must have three components")
-
-
-@dataclass
-class GnssMeasurements:
-    """Antenna positions: ``time`` (m,), ``lla`` (m, 3), ``sd_ned`` (m, 3) in m."""
-
-    time: np.ndarray
-    lla: np.ndarray
-    sd_ned: np.ndarray
 
 
 def epochs(spec: GnssSpec, t0: float, t1: float) -> np.ndarray:

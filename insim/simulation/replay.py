@@ -14,7 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..base.records import GnssMeasurements, Measurements, pack
+from ..base.rotations import dcm_to_euler, euler_to_dcm, quat_to_dcm
 from ..formats.logs import DataError, Log, read_log, write_scenario_yaml, write_table
+from .scenario import Reference, Scenario
+from .trajectory import Truth
 
 
 def interpolate_reference(log: Log, t: np.ndarray):
@@ -48,12 +52,7 @@ class ReplaySpec:
 
 @functools.lru_cache(maxsize=2)
 def replay_scenario(spec: ReplaySpec):
-    """The :class:`insim.scenario.Scenario` of a log (cached per process)."""
-    from ..base.rotations import euler_to_dcm
-    from ..navigation.strapdown import pack
-    from .gnss import GnssMeasurements
-    from .scenario import Scenario
-    from .trajectory import Truth
+    """The :class:`~insim.simulation.scenario.Scenario` of a log (cached per process)."""
 
     log = read_log(spec.imu, spec.gnss, spec.reference, spec.start_s, spec.end_s, spec.rate_hz)
     truth = None
@@ -68,8 +67,9 @@ def replay_scenario(spec: ReplaySpec):
     else:
         raise DataError(f"{spec.imu}: the initial state needs `data.reference` or `data.init`")
     meas = GnssMeasurements(log.gnss_time, log.gnss_lla, log.gnss_sd)
-    return Scenario(None, 0, 0, log.imu_time, truth, log.dtheta, log.dv, None, meas, None,
-                    np.asarray(spec.lever_arm_b, float), nav0, None)
+    return Scenario(None, 0, 0, Measurements(log.imu_time, log.dtheta, log.dv, meas,
+                                             np.asarray(spec.lever_arm_b, float), nav0),
+                    Reference(truth))
 
 
 def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 10.0,
@@ -77,34 +77,33 @@ def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 1
     """Write a simulated scenario as a log: IMU increments, GNSS positions with their sds,
     the truth as a reference trajectory (at ``reference_rate_hz``, on IMU samples), and
     ``scenario.yaml`` with the sensor spec, lever arm and the filter's initial state."""
-    from ..base.rotations import dcm_to_euler, quat_to_dcm
-
     out_dir = Path(out_dir)
+    m, ref = sc.measurements, sc.reference
     ext = ".csv" if fmt == "csv" else ".txt"
     paths = {k: out_dir / f"{k}{ext}" for k in ("imu", "gnss", "reference")}
-    write_table(paths["imu"], "imu", np.column_stack([sc.time[1:], sc.dtheta, sc.dv]))
-    g = sc.gnss
+    write_table(paths["imu"], "imu", np.column_stack([m.time[1:], m.dtheta, m.dv]))
+    g = m.gnss
     write_table(paths["gnss"], "gnss",
                 np.column_stack([g.time, np.degrees(g.lla[:, :2]), g.lla[:, 2], g.sd_ned]))
-    dt = float(np.median(np.diff(sc.time)))
+    dt = m.dt
     step = max(1, int(round(1.0 / (reference_rate_hz * dt))))
-    idx = np.arange(0, len(sc.time), step)
-    if idx[-1] != len(sc.time) - 1:
-        idx = np.append(idx, len(sc.time) - 1)
-    tr = sc.truth
+    idx = np.arange(0, len(m.time), step)
+    if idx[-1] != len(m.time) - 1:
+        idx = np.append(idx, len(m.time) - 1)
+    tr = ref.truth
     write_table(paths["reference"], "reference",
                 np.column_stack([np.zeros(len(idx)), tr.time[idx], np.degrees(tr.lla[idx, :2]),
                                  tr.lla[idx, 2], tr.vel_n[idx], np.degrees(tr.rph[idx])]))
-    rph0 = dcm_to_euler(quat_to_dcm(sc.nav0[6:]))
-    init = {"lat_deg": float(np.degrees(sc.nav0[0])), "lon_deg": float(np.degrees(sc.nav0[1])),
-            "height_m": float(sc.nav0[2]), "vel_n_mps": float(sc.nav0[3]),
-            "vel_e_mps": float(sc.nav0[4]), "vel_d_mps": float(sc.nav0[5]),
+    rph0 = dcm_to_euler(quat_to_dcm(m.nav0[6:]))
+    init = {"lat_deg": float(np.degrees(m.nav0[0])), "lon_deg": float(np.degrees(m.nav0[1])),
+            "height_m": float(m.nav0[2]), "vel_n_mps": float(m.nav0[3]),
+            "vel_e_mps": float(m.nav0[4]), "vel_d_mps": float(m.nav0[5]),
             "roll_deg": float(np.degrees(rph0[0])), "pitch_deg": float(np.degrees(rph0[1])),
             "heading_deg": float(np.degrees(rph0[2]))}
     meta = {
         "imu_rate_hz": float(round(1.0 / dt, 9)),
-        "lever_arm_m": [float(x) for x in sc.lever_arm_nominal_b],
-        "true_lever_arm_m": [float(x) for x in sc.lever_arm_b],
+        "lever_arm_m": [float(x) for x in m.lever_arm_b],
+        "true_lever_arm_m": [float(x) for x in ref.lever_arm_b],
         "init": init,
         "imu": imu_datasheet or {},
         "files": {k: p.name for k, p in paths.items()},

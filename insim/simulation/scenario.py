@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..base import earth
+from ..base.records import Measurements, pack
 from ..base.rotations import euler_to_dcm, rotvec_to_dcm
 from ..base.sensors import ImuSpec
-from ..navigation import strapdown
 from . import gnss, imu
 from .survey import SurveyStrips
 from .trajectory import FileTrajectory, Truth, exact_imu
@@ -60,29 +60,36 @@ class ScenarioSpec:
 
 
 @dataclass
-class Scenario:
-    """A realised scenario (simulated, or replayed from a log).
+class Reference:
+    """The truth of a run, which only the analysis layer reads.
 
-    ``time`` (n + 1,) IMU sample times; ``truth`` (:class:`insim.trajectory.Truth` at those
-    times, or None for a log without reference); measured increments ``dtheta``, ``dv``
-    (n, 3); the true ``imu_errors`` (None for a log); ``gnss`` measurements; the true
-    ``lever_arm_b`` (None for a log) and the filter's nominal ``lever_arm_nominal_b``; the
-    initial estimate ``nav0`` (10,) and its true initial errors ``init_error`` (9,, or None).
+    ``truth`` (:class:`insim.simulation.trajectory.Truth` at the IMU sample times, or None for a
+    log without reference); ``imu_errors`` the true sensor errors (None for a log);
+    ``lever_arm_b`` (3,) the true lever arm (None for a log); ``init_error`` (9,) the true
+    initial navigation errors (None for a log).
     """
+
+    truth: Truth | None = None
+    imu_errors: imu.ImuErrors | None = None
+    lever_arm_b: np.ndarray | None = None
+    init_error: np.ndarray | None = None
+
+
+@dataclass
+class Scenario:
+    """A realised scenario (simulated, or replayed from a log): what the filter may see
+    (``measurements``) and the truth (``reference``), kept apart by type."""
 
     spec: ScenarioSpec | None
     seed: int
     run: int
-    time: np.ndarray
-    truth: Truth | None
-    dtheta: np.ndarray
-    dv: np.ndarray
-    imu_errors: imu.ImuErrors | None
-    gnss: gnss.GnssMeasurements
-    lever_arm_b: np.ndarray | None
-    lever_arm_nominal_b: np.ndarray
-    nav0: np.ndarray
-    init_error: np.ndarray | None
+    measurements: Measurements
+    reference: Reference
+
+    @property
+    def time(self) -> np.ndarray:
+        """IMU sample times (n + 1,) in s."""
+        return self.measurements.time
 
 
 @functools.lru_cache(maxsize=4)
@@ -106,7 +113,7 @@ def perturb_nav(lla, vel_n, C_bn, err):
     """Navigation estimate with errors ``err`` (9,) = (dr_n m, dv_n m/s, phi rad)."""
     lla_est = lla + err[:3] * earth.ned_to_lla_matrix(lla)
     C_est = rotvec_to_dcm(-np.asarray(err[6:9])) @ C_bn
-    return strapdown.pack(lla_est, vel_n + err[3:6], C_est)
+    return pack(lla_est, vel_n + err[3:6], C_est)
 
 
 def build(spec: ScenarioSpec, seed: int, run: int) -> Scenario:
@@ -120,5 +127,5 @@ def build(spec: ScenarioSpec, seed: int, run: int) -> Scenario:
                          t0=truth.time[0], t1=truth.time[-1])
     init_error = r_init.standard_normal(9) * np.asarray(spec.nav_sd, float)
     nav0 = perturb_nav(truth.lla[0], truth.vel_n[0], euler_to_dcm(truth.rph[0]), init_error)
-    return Scenario(spec, seed, run, truth.time, truth, dtheta, dv, errors, meas, lever, nominal,
-                    nav0, init_error)
+    return Scenario(spec, seed, run, Measurements(truth.time, dtheta, dv, meas, nominal, nav0),
+                    Reference(truth, errors, lever, init_error))
