@@ -19,8 +19,8 @@ import numpy as np
 from scipy import stats
 
 from ..base import earth
-from ..base.rotations import dcm_to_euler, euler_to_dcm, small_angle_error
-from ..navigation.error_state import ATT, NAV, POS, VEL
+from ..base.rotations import dcm_to_euler, euler_to_dcm, small_angle_error, wrap_angle
+from ..navigation.error_state import ATT, NAV, POS, VEL, truth_parts
 
 RAD2DEG = 180.0 / np.pi
 
@@ -41,10 +41,8 @@ class Errors:
 def true_sensor_state(solution, scenario, index) -> np.ndarray:
     """True values (m, n) of each sensor block at IMU sample indices (nav slots zero).
 
-    The truth's bias parts go to the model's blocks: the Gauss-Markov part to a
-    Gauss-Markov block of that sensor if there is one, the constant and random-walk parts
-    to its other bias block (which also takes the Gauss-Markov part when the model has no
-    Gauss-Markov block); scale factors and the lever arm map one to one.
+    The truth's parts go to the model's blocks by
+    :func:`insim.navigation.error_state.truth_parts`, the rule the tuning follows too.
     """
     model = solution.model
     k = np.maximum(np.asarray(index) - 1, 0)
@@ -52,20 +50,18 @@ def true_sensor_state(solution, scenario, index) -> np.ndarray:
     if scenario.reference.imu_errors is None:  # a recorded log: the sensor errors are unknown
         out[:, 9:] = np.nan
         return out
-    for b, o in zip(model.blocks, model.offsets, strict=True):
-        if b.quantity == "lever_arm":
+    errs = scenario.reference.imu_errors
+    for i, (b, o) in enumerate(zip(model.blocks, model.offsets, strict=True)):
+        parts = truth_parts(model.blocks, i)
+        if parts == ("lever_arm",):
             out[:, o:o + 3] = scenario.reference.lever_arm_b
             continue
-        errs = scenario.reference.imu_errors
         e = errs.gyro if b.quantity.startswith("gyro") else errs.accel
-        if b.quantity.endswith("scale"):
+        if parts == ("scale",):
             out[:, o:o + 3] = e.scale
-        elif b.process == "gauss_markov":
-            others = [c for c in model.blocks if c.quantity == b.quantity and c is not b]
-            out[:, o:o + 3] = e.bias_gm[k] + (0 if others else e.bias_const + e.bias_rw[k])
-        else:
-            has_gm = model.has(b.quantity, "gauss_markov")
-            out[:, o:o + 3] = e.bias_const + e.bias_rw[k] + (0 if has_gm else e.bias_gm[k])
+            continue
+        value = {"constant": e.bias_const, "random_walk": e.bias_rw[k], "gauss_markov": e.bias_gm[k]}
+        out[:, o:o + 3] = sum(value[p] for p in parts)
     return out
 
 
@@ -88,7 +84,7 @@ def errors(solution, scenario) -> Errors:
     C_e = solution.C_bn
     phi = np.where(valid[:, None], small_angle_error(np.nan_to_num(C_e), C_t), np.nan)
     drph = dcm_to_euler(np.nan_to_num(C_e)) - truth.rph[idx]
-    drph = (drph + np.pi) % (2 * np.pi) - np.pi
+    drph = wrap_angle(drph)
     nav = np.column_stack([dr, dv, phi])
     state = true_sensor_state(solution, scenario, idx) - solution.sensor
     state[:, NAV] = nav

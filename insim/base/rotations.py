@@ -12,7 +12,17 @@ References
        Systems*, 2nd ed. (2013), sec. 2.2 (eqs. 2.22, 2.24, 2.34-2.37).
 """
 
+import math
+
 import numpy as np
+from numba import vectorize
+
+
+@vectorize(["f8(f8)"], cache=True)
+def wrap_angle(a):
+    """Angle wrapped to [-pi, pi) in rad. A numba ufunc: vectorised from numpy, and callable
+    on scalars inside compiled kernels."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def skew(v):

@@ -22,6 +22,7 @@ from ..base.sensors import DATASHEET_KEYS, ImuSpec
 from ..navigation import error_state
 from ..simulation.gnss import GnssSpec
 from ..simulation.scenario import ScenarioSpec, TrajectorySpec
+from .study import StudySpec
 
 
 class ConfigError(ValueError):
@@ -163,31 +164,6 @@ KINDS = ("montecarlo", "replay", "export")
 INIT_KEYS = ("lat_deg", "lon_deg", "height_m", "vel_n_mps", "vel_e_mps", "vel_d_mps", "roll_deg",
              "pitch_deg", "heading_deg")
 BACKENDS = ("loky", "threading", "dask")
-
-
-@dataclass
-class StudySpec:
-    """A validated Monte Carlo study in library terms (SI units)."""
-
-    name: str
-    scenario: ScenarioSpec
-    models: dict  # name -> FilterModel
-    seed: int
-    seeds: int
-    compare: list
-    skip_s: float
-    cov_every: int
-    n_jobs: int
-    backend: str
-    dask_address: str | None
-    figures: bool
-    progress: bool
-    figure_runs: int
-    config: dict = field(default_factory=dict)
-    kind: str = "montecarlo"
-    replay: Any = None        # insim.datasets.ReplaySpec for kind == replay
-    export: dict | None = None  # export options for kind == export
-    imu_datasheet: dict | None = None
 
 
 def _fail(key: str, message: str):
@@ -423,20 +399,4 @@ def _with_file_stamps(cfg: dict, replay) -> dict:
     return cfg
 
 
-def fingerprint(spec: StudySpec, model: str) -> str:
-    """A short hash of everything that determines one model's per-run results: the scenario
-    (trajectory, IMU, GNSS, initial errors, base seed), the filter tuning and that model's
-    blocks; not seeds, n_jobs, backend, figures or the other models. A resumed run reuses a
-    stored result only when its fingerprint matches."""
-    import hashlib
-    import json
-
-    cfg = {k: v for k, v in spec.config.items()
-           if k not in ("seeds", "n_jobs", "backend", "dask_address", "figures", "progress",
-                        "figure_runs", "compare", "name", "models", "model")}
-    cfg["model"] = spec.config["model"][model]
-    blob = json.dumps(cfg, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-__all__ = ["Config", "ConfigError", "StudySpec", "validate", "typed", "fingerprint"]
+__all__ = ["Config", "ConfigError", "validate", "typed"]

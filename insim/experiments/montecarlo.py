@@ -30,7 +30,7 @@ from scipy import stats
 from ..analysis import metrics
 from ..navigation import ekf as nav_filter
 from ..simulation import scenario
-from .config import StudySpec, fingerprint
+from .study import StudySpec, fingerprint
 
 RUN_COLUMNS = ["model", "seed", "pos_rms_m", "pos_max_m", "vel_rms_mps", "roll_rms_deg",
                "pitch_rms_deg", "heading_rms_deg", "nees_nav", "diverged"]

@@ -135,6 +135,35 @@ class FilterModel:
         return off, qid, pid, tau, qc, np.diag(p0**2)
 
 
+BIAS_PARTS = ("constant", "random_walk", "gauss_markov")
+"""The parts of a truth bias process: turn-on constant, random walk, Gauss-Markov."""
+
+
+def truth_parts(blocks, i: int) -> tuple[str, ...]:
+    """Which parts of the truth a model's block ``i`` stands for (the one mapping rule).
+
+    ``blocks`` are ``(quantity, process)`` pairs (or :class:`Block`). A Gauss-Markov bias block
+    carries the truth's Gauss-Markov part (and everything else when it is the only block of
+    its quantity); any other bias block carries the constant and random-walk parts, and also
+    the Gauss-Markov part when the model has no Gauss-Markov block for that sensor. A scale
+    factor or lever-arm block carries its own quantity (``("scale",)``, ``("lever_arm",)``).
+    Tuning (:func:`build_model`), truth for NEES (:mod:`insim.analysis.metrics`) and figures
+    all follow this rule.
+    """
+    pairs = [(b.quantity, b.process) if isinstance(b, Block) else tuple(b) for b in blocks]
+    q, p = pairs[i]
+    if q == "lever_arm":
+        return ("lever_arm",)
+    if q.endswith("_scale"):
+        return ("scale",)
+    if p == "gauss_markov":
+        alone = not any(qq == q for j, (qq, _) in enumerate(pairs) if j != i)
+        return BIAS_PARTS if alone else ("gauss_markov",)
+    if (q, "gauss_markov") in pairs:
+        return ("constant", "random_walk")
+    return BIAS_PARTS
+
+
 def build_model(name: str, blocks, tuning: ImuSpec, nav_p0_sd, lever_arm_sd: float) -> FilterModel:
     """A FilterModel from block pairs, tuned from an IMU spec.
 
@@ -161,16 +190,16 @@ def build_model(name: str, blocks, tuning: ImuSpec, nav_p0_sd, lever_arm_sd: flo
     if len(set(blocks)) != len(blocks):
         raise ValueError(f"model {name!r}: a block appears twice")
     out = []
-    for q, p in blocks:
+    for i, (q, p) in enumerate(blocks):
         s = tuning.gyro if q.startswith("gyro") else tuning.accel
-        has_gm = (q, "gauss_markov") in blocks
+        lumps_gm = "gauss_markov" in truth_parts(blocks, i)
         if q.endswith("_scale"):
             out.append(Block(q, p, p0_sd=s.scale_sd))
         elif p == "gauss_markov":
             out.append(Block(q, p, p0_sd=s.gm_sd, psd=2 * s.gm_sd**2 / s.gm_tau, tau=s.gm_tau))
         else:
-            lump = 0.0 if has_gm else s.gm_sd
-            psd = s.rw**2 + (0.0 if has_gm else 2 * s.gm_sd**2 / s.gm_tau)
+            lump = s.gm_sd if lumps_gm else 0.0
+            psd = s.rw**2 + (2 * s.gm_sd**2 / s.gm_tau if lumps_gm else 0.0)
             out.append(Block(q, p, p0_sd=math.hypot(s.bias_sd, lump),
                              psd=psd if p == "random_walk" else 0.0))
     out.append(Block("lever_arm", "constant", p0_sd=lever_arm_sd))

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..base.records import GnssMeasurements, Measurements, pack
-from ..base.rotations import dcm_to_euler, euler_to_dcm, quat_to_dcm
+from ..base.rotations import dcm_to_euler, euler_to_dcm, quat_to_dcm, wrap_angle
 from ..formats.logs import DataError, Log, read_log, write_scenario_yaml, write_table
 from .scenario import Reference, Scenario
 from .trajectory import Truth
@@ -28,7 +28,7 @@ def interpolate_reference(log: Log, t: np.ndarray):
     vel = np.column_stack([np.interp(t, log.ref_time, log.ref_vel_n[:, i]) for i in range(3)])
     unwrapped = np.unwrap(log.ref_rph, axis=0)
     rph = np.column_stack([np.interp(t, log.ref_time, unwrapped[:, i]) for i in range(3)])
-    rph[:, 2] = (rph[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    rph[:, 2] = wrap_angle(rph[:, 2])
     return lla, vel, rph
 
 

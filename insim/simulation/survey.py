@@ -18,6 +18,7 @@ from numba import njit
 from scipy.optimize import brentq
 
 from ..base import earth
+from ..base.rotations import wrap_angle
 from .trajectory import GAUSS_NODES, GAUSS_WEIGHTS, Motion
 
 
@@ -275,6 +276,6 @@ class SurveyStrips:
         droll = g * (vh * dw + dvh * w) / (g**2 + (vh * w) ** 2)
         pitch = np.arcsin(c / self.V) + self.pitch_trim
         dpitch = dc / vh
-        rph = np.stack([roll, pitch, (psi + np.pi) % (2 * np.pi) - np.pi], axis=-1)
+        rph = np.stack([roll, pitch, wrap_angle(psi)], axis=-1)
         rph_rate = np.stack([droll, dpitch, w], axis=-1)
         return Motion(lla, vel, acc, rph, rph_rate)

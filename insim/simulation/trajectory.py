@@ -31,6 +31,7 @@ import numpy as np
 from numba import njit
 
 from ..base import earth
+from ..base.rotations import wrap_angle
 
 GAUSS_NODES, GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(3)
 
@@ -136,7 +137,7 @@ class FileTrajectory:
         )
         rph = self._att(t)
         rph = rph.copy()
-        rph[..., 2] = (rph[..., 2] + np.pi) % (2 * np.pi) - np.pi
+        rph[..., 2] = wrap_angle(rph[..., 2])
         return Motion(p, vel, acc, rph, self._att(t, 1))
 
 

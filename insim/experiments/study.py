@@ -1,0 +1,52 @@
+"""A study in library terms: what the Monte Carlo runner executes, and its fingerprints.
+
+:func:`insim.experiments.config.validate` builds a :class:`StudySpec` from a configuration;
+:mod:`insim.experiments.montecarlo` runs it without knowing about configuration files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..simulation.scenario import ScenarioSpec
+
+
+@dataclass
+class StudySpec:
+    """A validated Monte Carlo study in library terms (SI units)."""
+
+    name: str
+    scenario: ScenarioSpec
+    models: dict  # name -> FilterModel
+    seed: int
+    seeds: int
+    compare: list
+    skip_s: float
+    cov_every: int
+    n_jobs: int
+    backend: str
+    dask_address: str | None
+    figures: bool
+    progress: bool
+    figure_runs: int
+    config: dict = field(default_factory=dict)
+    kind: str = "montecarlo"
+    replay: Any = None        # insim.datasets.ReplaySpec for kind == replay
+    export: dict | None = None  # export options for kind == export
+    imu_datasheet: dict | None = None
+
+
+def fingerprint(spec: StudySpec, model: str) -> str:
+    """A short hash of everything that determines one model's per-run results: the scenario
+    (trajectory, IMU, GNSS, initial errors, base seed), the filter tuning and that model's
+    blocks; not seeds, n_jobs, backend, figures or the other models. A resumed run reuses a
+    stored result only when its fingerprint matches."""
+    cfg = {k: v for k, v in spec.config.items()
+           if k not in ("seeds", "n_jobs", "backend", "dask_address", "figures", "progress",
+                        "figure_runs", "compare", "name", "models", "model")}
+    cfg["model"] = spec.config["model"][model]
+    blob = json.dumps(cfg, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
