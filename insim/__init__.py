@@ -20,23 +20,34 @@ Randomness
     every draw takes a ``numpy.random.Generator``; run r of base seed s uses
     ``SeedSequence(s, spawn_key=(r,))`` split into IMU, GNSS and initial-error streams.
 
-Modules
--------
-units, earth, rotations            foundations
-trajectory, imu, gnss, scenario    simulation (truth, exact increments, sensor errors)
-strapdown, error_state, kalman,    the loosely-coupled error-state EKF
-filter
-metrics, montecarlo, report, plots evaluation
-config, cli                        configuration (Hydra only in cli)
+Layers (subpackages; each imports only from the layers listed before it)
+-----------------------------------------------------------------------
+base          units, WGS84 earth, rotations, datasheet types (sensors), cross-layer records
+formats       readers and writers of logs (KF-GINS text, CSV with named columns)
+simulation    trajectories, survey flight, exact IMU, truth IMU/GNSS errors, scenarios, replay
+navigation    strapdown, error-state models, measurement models, Kalman steps, the EKF
+              (imports base only: a filter sees Measurements, never the truth)
+analysis      errors against a Reference, RMS, NEES/NIS and chi-square bands
+experiments   configuration (Hydra only in the CLI), Monte Carlo runner, tables, figures, CLI
 
 Plain-Python use::
 
-    from insim import scenario, error_state, filter, metrics
-    sc = scenario.build(scenario.ScenarioSpec(), seed=0, run=0)
-    model = error_state.build_model("m12", error_state.PAPER_MODELS["m12"], sc.spec.imu,
-                                    sc.spec.nav_sd, sc.spec.lever_arm_sd)
+    from insim.navigation import ekf, error_state
+    from insim.simulation import scenario
+    from insim.analysis import metrics
+    spec = scenario.ScenarioSpec()
+    sc = scenario.build(spec, seed=0, run=0)        # sc.measurements, sc.reference
+    model = error_state.build_model("m12", error_state.PAPER_MODELS["m12"], spec.imu,
+                                    spec.nav_sd, spec.lever_arm_sd)
     sol = ekf.run(model, sc.measurements)
     row, _ = metrics.run_metrics(sol, sc, skip_s=300)
+
+References
+----------
+The study insim reproduces: X. Sun, C. Fu, X. Yuan, J. Tang, "Analysis of the Kalman filter
+with different INS error models for GPS/INS integration in aerial remote sensing
+applications", Int. Arch. Photogramm. Remote Sens. Spatial Inf. Sci. XXXVII (B5), XXI ISPRS
+Congress, Beijing 2008, pp. 883 ff.
 """
 
 __version__ = "0.1.0"

@@ -87,7 +87,7 @@ def reader(repeats: int = 5) -> None:
     import tempfile
     from pathlib import Path
 
-    from insim import datasets
+    from insim.formats import logs
 
     n = 720_000
     rng = np.random.default_rng(0)
@@ -95,8 +95,8 @@ def reader(repeats: int = 5) -> None:
                             rng.normal(size=(n, 3)) * 1e-2])
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "imu.txt"
-        datasets.write_table(p, "imu", data)
-        med, lo, hi = _median(lambda: datasets.read_table(p, "imu"), repeats)
+        logs.write_table(p, "imu", data)
+        med, lo, hi = _median(lambda: logs.read_table(p, "imu"), repeats)
         print(f"| read 1 h of 200 Hz IMU text ({p.stat().st_size / 1e6:.0f} MB, {n} lines) | "
               f"{med:.3f} | {lo:.3f} | {hi:.3f} | |")
 

@@ -33,7 +33,9 @@ def task(spec, cfg, out_dir: Path) -> None:
     (out_dir / "table1.md").write_text("# Table 1: IMU error states per model\n\n" + report.markdown(t1))
     acc = report.accuracy_table(tables["summary"])
     montecarlo.write_csv(acc, out_dir / "accuracy.csv")
-    text = [f"# Accuracy over {spec.seeds} runs (mean [95 % CI])\n", report.markdown(acc)]
+    text = [f"# Accuracy over {spec.seeds} runs (mean [95 % BCa bootstrap interval])\n",
+            *report.status_lines(tables["runs"], tables["summary"], spec.exclude_inconsistent),
+            "", report.markdown(acc)]
     if len(tables["compare"]):
         text += ["\n## Paired differences (a - b), 95 % CI, paired t-test\n",
                  "\n".join(report.compare_lines(tables["compare"],
@@ -41,6 +43,7 @@ def task(spec, cfg, out_dir: Path) -> None:
                                                          "pitch_rms_deg", "heading_rms_deg"))), "\n"]
     (out_dir / "accuracy.md").write_text("\n".join(text))
     if spec.figures:
+        plots.study_figures(spec, tables, out_dir / "figures")
         plots.model_figures(tables["results"], 0, list(spec.models), out_dir / "figures" / "paper",
                             per_model=True)
     print(report.console_summary(spec, tables, out_dir))

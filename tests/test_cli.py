@@ -93,7 +93,10 @@ def test_results_do_not_depend_on_workers_or_backend(tiny_run, tmp_path, args):
 @pytest.mark.parametrize(
     "args, key",
     [(["seeds=0"], "`seeds`"), (["models=[m99]"], "`models`"), (["gnss.rate_hz=300"], "`gnss.rate_hz`"),
-     (["imu=nonexistent"], "imu/nonexistent"), (["seeds=abc"], "seeds")],
+     (["imu=nonexistent"], "imu/nonexistent"), (["seeds=abc"], "`seeds`: Value 'abc'"),
+     (["trajectory.speed_mps=400"], "`trajectory.speed_mps`: must lie in [50, 300] m/s, got 400.0"),
+     (["imu.gyro.gm_tau_s=nan"], "`imu.gyro.gm_tau_s`: must be finite and positive, got nan"),
+     (["+tuning.gyro.nonsense=1"], "`tuning.gyro.nonsense`")],
 )
 def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, args, key):
     out = tmp_path / "never"
@@ -111,6 +114,28 @@ def test_prevalidate_in_process(capsys):
     assert e.value.code == 2
     assert capsys.readouterr().err.strip() == "insim: error: `seeds`: must be at least 1, got -3"
     assert isinstance(cli.prevalidate(["seeds=2"]), config.StudySpec)
+
+
+def test_prevalidate_names_the_key_of_a_type_error_found_while_composing(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.prevalidate(["imu.gyro.bias_deg_per_h=abc", "hydra.run.dir=/never"])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.strip() == ("insim: error: `imu.gyro.bias_deg_per_h`: Value 'abc' of type "
+                                               "'str' could not be converted to Float")
+
+
+def test_help_and_cfg_job_with_the_hydra_group(tmp_path):
+    r = insim("--help", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("insim: simulate aerial GPS/INS survey flights")
+    assert "experiment: consistency, export, paper, replay, zero_test" in r.stdout
+    r = insim("--cfg", "job", "imu=ideal", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "  gm_tau_s: 3600.0\n" in r.stdout and "reference_rate_hz: 10.0" in r.stdout  # schema defaults
+    r = insim("--cfg", "hydra", "hydra.run.dir=elsewhere", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "dir: elsewhere" in r.stdout and "name: insim" in r.stdout
+    assert not list(tmp_path.iterdir())
 
 
 def test_multirun_sweep(tmp_path):

@@ -33,6 +33,31 @@ def test_tables_round_trip(tmp_path, ext):
         assert (tmp_path / "imu.csv").read_text().splitlines()[0] == ",".join(datasets.IMU_COLUMNS)
 
 
+@pytest.mark.parametrize("ext", [".txt", ".csv"])
+def test_reference_round_trip(tmp_path, ext):
+    """write_reference / read_reference: the one reference-trajectory format (replay's
+    data.reference, export's reference file, trajectory=file)."""
+    n = 20
+    t = 345600.0 + 0.1 * np.arange(n)
+    lla = np.column_stack([np.radians(30.5 + 1e-5 * np.arange(n)), np.full(n, np.radians(114.3)),
+                           1000.0 + np.arange(n)])
+    vel = np.column_stack([np.full(n, 70.0), np.linspace(-1, 1, n), np.zeros(n)])
+    rph = np.radians(np.column_stack([np.linspace(-25, 25, n), np.full(n, 2.0), np.linspace(170, 190, n)]))
+    rph[:, 2] = (rph[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    p = tmp_path / f"ref{ext}"
+    datasets.write_reference(p, t, lla, vel, rph, week=2345)
+    ref = datasets.read_reference(p)
+    np.testing.assert_allclose(ref.time, t, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(ref.lla[:, :2], lla[:, :2], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(ref.lla[:, 2], lla[:, 2], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(ref.vel_n, vel, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ref.rph, rph, rtol=0, atol=1e-11)
+    first = p.read_text().splitlines()[ext == ".csv"]
+    assert first.split("," if ext == ".csv" else " ")[:2] == ["2345", "345600.000000"]
+    if ext == ".csv":
+        assert p.read_text().splitlines()[0] == ",".join(datasets.REFERENCE_COLUMNS)
+
+
 def test_csv_columns_may_come_in_any_order(tmp_path):
     imu = _imu()
     df = pd.DataFrame(imu, columns=datasets.IMU_COLUMNS)[list(reversed(datasets.IMU_COLUMNS))]
@@ -81,6 +106,71 @@ def test_malformed_csv_files(tmp_path):
         datasets.read_table(tmp_path / "nope.txt", "imu")
 
 
+def test_binary_empty_and_directory_files(tmp_path):
+    (tmp_path / "imu.txt").write_bytes(b"1 2 3\x00\x01" * 20)
+    with pytest.raises(datasets.DataError, match=r"imu.txt: not a text file \(binary data at byte 5\)$"):
+        datasets.read_table(tmp_path / "imu.txt", "imu")
+    (tmp_path / "gnss.csv").write_bytes(b"time_s,lat_deg\n\xff\xfe\xfd")
+    with pytest.raises(datasets.DataError, match=r"gnss.csv: not a text file \(binary data at byte 15\)$"):
+        datasets.read_table(tmp_path / "gnss.csv", "gnss")
+    (tmp_path / "empty.txt").write_text("")
+    with pytest.raises(datasets.DataError, match=r"empty.txt: is empty$"):
+        datasets.read_table(tmp_path / "empty.txt", "imu")
+    with pytest.raises(datasets.DataError, match=rf"^{tmp_path}: is a directory, not a file$"):
+        datasets.read_table(tmp_path, "imu")
+
+
+@pytest.mark.parametrize("ext", [".txt", ".csv"])
+def test_a_last_line_cut_short_is_an_error(tmp_path, ext):
+    """A number cut short still parses (1.25e-05 -> 1.25e-0, 100 times too large): a last
+    line without a line end must be as wide as the one before."""
+    p = tmp_path / f"imu{ext}"
+    datasets.write_table(p, "imu", _imu())
+    text = p.read_text()
+    n = len(text.splitlines())
+    p.write_text(text.rstrip("\n"))  # complete, no final newline: fine
+    np.testing.assert_allclose(datasets.read_table(p, "imu"), _imu(), rtol=1e-14, atol=1e-7)
+    p.write_text(text.rstrip("\n")[:-1])  # the exponent cut: 1.234e-03 -> 1.234e-0
+    with pytest.raises(datasets.DataError, match=rf"imu{ext}:{n}: the last line has no line end and field 7 "
+                                                 r"\('.*'\) is shorter than on the line before"):
+        datasets.read_table(p, "imu")
+
+
+def _scenario(tmp_path, text):
+    p = tmp_path / "scenario.yaml"
+    p.write_text(text)
+    return p
+
+
+GOOD_SCENARIO = "imu_rate_hz: 200.0\nlever_arm_m: [0.1, 0.2, -1.5]\nfiles: {imu: imu.txt, gnss: gnss.txt}\n"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", r"scenario.yaml: is empty$"),
+    ("# a comment\n", r"scenario.yaml: must be a mapping of imu_rate_hz, .*, got nothing$"),
+    ("[1, 2]\n", r"scenario.yaml: must be a mapping of .*, got list$"),
+    ("a: [1,\n", r"scenario.yaml:2: not valid YAML \("),
+    (GOOD_SCENARIO.replace("200.0", "true"), r"`imu_rate_hz` must be a positive number, got True$"),
+    (GOOD_SCENARIO.replace("200.0", ".inf"), r"`imu_rate_hz` must be a positive number, got inf$"),
+    (GOOD_SCENARIO.replace("0.1, ", ".nan, "), r"`lever_arm_m` must be three finite numbers, got \[nan, 0.2"),
+    (GOOD_SCENARIO.replace("{imu: imu.txt, gnss: gnss.txt}", "3"), r"`files` must map imu, gnss, reference"),
+    (GOOD_SCENARIO.replace("gnss: gnss.txt", "gps: gnss.txt"), r"`files.gps` is not a file of a scenario"),
+    (GOOD_SCENARIO + "colour: red\n", r"`colour` is not a scenario key"),
+    (GOOD_SCENARIO.replace("lever_arm_m: [0.1, 0.2, -1.5]\n", ""), r"`lever_arm_m` is missing$"),
+    (GOOD_SCENARIO + "init: {lat_deg: 30}\n", r"`init.lon_deg` must be a finite number, got None$"),
+    (GOOD_SCENARIO + "seed: -1\n", r"`seed` must be a non-negative integer, got -1$"),
+])
+def test_bad_scenario_yaml(tmp_path, text, message):
+    with pytest.raises(datasets.DataError, match=message) as e:
+        datasets.read_scenario_yaml(_scenario(tmp_path, text))
+    assert str(e.value).startswith(str(tmp_path / "scenario.yaml")) and "\n" not in str(e.value)
+
+
+def test_scenario_yaml_paths_resolve_beside_it(tmp_path):
+    meta = datasets.read_scenario_yaml(_scenario(tmp_path, GOOD_SCENARIO))
+    assert meta["files"] == {"imu": str(tmp_path / "imu.txt"), "gnss": str(tmp_path / "gnss.txt")}
+
+
 def test_read_log_cuts_and_checks_rate(tmp_path):
     imu = _imu(500)
     datasets.write_table(tmp_path / "imu.txt", "imu", imu)
@@ -93,6 +183,22 @@ def test_read_log_cuts_and_checks_rate(tmp_path):
     assert len(log.dtheta) == 200 and list(log.gnss_time) == [2.0, 3.0]
     with pytest.raises(datasets.DataError, match=r"sampled at 100.000 Hz but `imu.rate_hz` is 250"):
         datasets.read_log(tmp_path / "imu.txt", tmp_path / "gnss.txt", rate_hz=250.0)
+
+
+def test_read_log_checks_that_positions_are_physical(tmp_path):
+    datasets.write_table(tmp_path / "imu.txt", "imu", _imu(500))
+    g = np.column_stack([np.arange(1.0, 5.0), np.full(4, 30.5), np.full(4, 114.3), np.full(4, 1e3),
+                         np.full((4, 3), 0.05)])
+    g[2, 3] = 1e9
+    datasets.write_table(tmp_path / "gnss.txt", "gnss", g)
+    with pytest.raises(datasets.DataError,
+                       match=r"gnss.txt:3: height 1e\+09 m \(must lie in \[-1000, 30000\] m\)$"):
+        datasets.read_log(tmp_path / "imu.txt", tmp_path / "gnss.txt")
+    g[2, 3], g[1, 1] = 1e3, 95.0
+    datasets.write_table(tmp_path / "gnss.txt", "gnss", g)
+    with pytest.raises(datasets.DataError,
+                       match=r"gnss.txt:2: latitude 95 deg \(must lie in \[-90, 90\] deg\)$"):
+        datasets.read_log(tmp_path / "imu.txt", tmp_path / "gnss.txt")
 
 
 def insim(*args):

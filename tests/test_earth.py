@@ -74,3 +74,29 @@ def test_rates():
     assert w[2] < 0  # Earth's spin axis points up (negative down) in the northern hemisphere
     wen = earth.transport_rate_n([0.0, 0.0, 0.0], [0.0, 100.0, 0.0])
     assert wen[0] == pytest.approx(100.0 / earth.A)
+
+
+def test_rate_kernels_against_the_frame_motion(rng):
+    """earth_rate / transport_rate (kernels) and earth_rate_n / transport_rate_n (numpy) against
+    their definitions: omega_ie_n is Earth's spin axis (0, 0, Omega) of ECEF resolved in NED;
+    omega_en_n = (dlon/dt cos L, -dlat/dt, -dlon/dt sin L) with dlat/dt = v_N / (R_M + h) and
+    dlon/dt = v_E / ((R_N + h) cos L) (relative 1e-14)."""
+    lla = np.column_stack([rng.uniform(-1.5, 1.5, 100), rng.uniform(-3, 3, 100),
+                           rng.uniform(-100, 2e4, 100)])
+    vel = rng.normal(0, 100, (100, 3))
+    for x, v in zip(lla, vel, strict=True):
+        lat, lon, h = x
+        C_en = np.array([[-np.sin(lat) * np.cos(lon), -np.sin(lon), -np.cos(lat) * np.cos(lon)],
+                         [-np.sin(lat) * np.sin(lon), np.cos(lon), -np.cos(lat) * np.sin(lon)],
+                         [np.cos(lat), 0.0, -np.sin(lat)]])   # NED axes in ECEF
+        wie = C_en.T @ [0.0, 0.0, earth.OMEGA_E]
+        np.testing.assert_allclose(earth.earth_rate(lat), wie, rtol=0, atol=1e-14 * earth.OMEGA_E)
+        R_M, R_N = earth.radii(lat)
+        dlat, dlon = v[0] / (R_M + h), v[1] / ((R_N + h) * np.cos(lat))
+        wen = np.array([dlon * np.cos(lat), -dlat, -dlon * np.sin(lat)])
+        np.testing.assert_allclose(earth.transport_rate(lat, h, v[0], v[1]), wen, rtol=1e-14,
+                                   atol=1e-14 * np.abs(wen).max())
+    np.testing.assert_array_equal(earth.earth_rate_n(lla[:, 0]), [earth.earth_rate(x) for x in lla[:, 0]])
+    kernel = [earth.transport_rate(x[0], x[2], v[0], v[1]) for x, v in zip(lla, vel, strict=True)]
+    np.testing.assert_array_equal(earth.transport_rate_n(lla, vel), kernel)
+    assert earth.transport_rate_n(lla.reshape(10, 10, 3), vel.reshape(10, 10, 3)).shape == (10, 10, 3)

@@ -5,7 +5,7 @@ import pytest
 
 from insim.base import earth, sensors, units
 from insim.base.records import pack
-from insim.base.rotations import euler_to_dcm, quat_to_dcm, skew, small_angle_error
+from insim.base.rotations import euler_to_dcm, quat_to_dcm, small_angle_error
 from insim.navigation import ekf as filter
 from insim.navigation import error_state, strapdown
 from insim.simulation.scenario import perturb_nav
@@ -104,32 +104,24 @@ def jacobian_disagreement(flight, phase, cov_every, block, size):
     return np.linalg.norm((change_nl - change_lin) * scale) / np.linalg.norm(change_lin * scale)
 
 
-def test_measurement_jacobian_against_finite_difference(flight):
-    """z = D (p_ant_pred - p_ant_meas): H columns for position, attitude and lever arm."""
+@pytest.mark.parametrize("cov_every", [1, 25])
+def test_phi_of_the_sensor_states(flight, cov_every):
+    """The sensor rows of the filter's Phi over 1 s: constant and random-walk blocks are the
+    identity, the Gauss-Markov block exp(-t/tau) I (relative 1e-6; the second-order expansion
+    errs by (T/tau)^3/6 per interval), and no sensor state is driven by a navigation state."""
     tr, truth = flight
-    k = int(round((_phases(flight)["turn"] - truth.time[0]) / truth.dt))
-    lla, C = truth.lla[k], euler_to_dcm(truth.rph[k])
-    lever = np.array([0.5, 0.3, -1.5])
-    D = 1.0 / earth.ned_to_lla_matrix(lla)
-    p_meas = lla + C @ lever / D   # the true antenna
-
-    def z(nav_err, d_lever):
-        est = perturb_nav(lla, truth.vel_n[k], C, nav_err)
-        lever_est = lever - d_lever  # lever error is truth minus estimate
-        pred = est[:3] + quat_to_dcm(est[6:]) @ lever_est / D
-        return (pred - p_meas) * D
-
-    H_att = skew(C @ lever)
-    for i in range(3):
-        e = np.zeros(9)
-        e[6 + i] = 1e-5
-        np.testing.assert_allclose(z(e, np.zeros(3)), H_att[:, i] * 1e-5, rtol=1e-3, atol=1e-12)
-        e = np.zeros(9)
-        e[i] = 0.5
-        np.testing.assert_allclose(z(e, np.zeros(3)), np.eye(3)[i] * 0.5, rtol=1e-6, atol=1e-9)
-        dl = np.zeros(3)
-        dl[i] = 0.01
-        np.testing.assert_allclose(z(np.zeros(9), dl), -C[:, i] * 0.01, rtol=1e-6, atol=1e-12)
+    model = _model()
+    k0 = int(round((_phases(flight)["turn"] - truth.time[0]) / truth.dt))
+    nav0 = pack(truth.lla[k0], truth.vel_n[k0], euler_to_dcm(truth.rph[k0]))
+    Phi = filter.transition_matrix(model, nav0, truth.dtheta[k0:k0 + 250], truth.dv[k0:k0 + 250],
+                                   truth.dt, cov_every=cov_every)
+    sensors = slice(error_state.N_NAV, model.n_states)
+    expected = np.eye(model.n_states)[sensors, sensors]
+    gm = model.slice("gyro_bias", "gauss_markov")
+    i = np.arange(gm.start, gm.stop) - error_state.N_NAV
+    expected[i, i] = np.exp(-250 * truth.dt / TUNING.gyro.gm_tau)
+    np.testing.assert_allclose(Phi[sensors, sensors], expected, rtol=1e-6, atol=1e-12)
+    np.testing.assert_array_equal(Phi[sensors, error_state.NAV], 0.0)
 
 
 def test_paper_models_state_counts_and_layout():

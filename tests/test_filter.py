@@ -194,6 +194,10 @@ def test_divergence_is_flagged_not_raised():
     model = es.build_model("m6", es.PAPER_MODELS["m6"], spec.imu, spec.nav_sd, 0.02)
     sol = F.run(model, sc.measurements)
     assert sol.diverged and 0 < sol.n_records < len(sol.time)
+    assert sol.status == "diverged"
+    t50 = sol.gnss_time[50]
+    assert sol.message.startswith("innovation 6.")
+    assert sol.message.endswith(f"m exceeds 10000 m at t = {t50:.1f} s")
     row, _ = metrics.run_metrics(sol, sc)
     assert row["diverged"] and np.isfinite(row["pos_rms_m"])
 
@@ -219,7 +223,7 @@ def test_states_with_zero_variance_are_not_divergence():
                                           dict(bias_micro_g=100, vrw_m_per_s_per_sqrt_h=0.03))
     spec = _spec(duration=200.0, imu_spec=no_scale)
     sc, sol = _run(spec, "m12", 0, 0)
-    assert not sol.diverged
+    assert not sol.diverged and sol.status == "ok" and sol.message == ""
     assert np.all(sol.sigma[:, sol.model.slice("gyro_scale")] == 0)
     row, _ = metrics.run_metrics(sol, sc, skip_s=50)
     assert np.isfinite(row["nees_nav"]) and row["pos_rms_m"] < 0.2
@@ -241,3 +245,24 @@ def test_solution_accessors():
         sol.estimate("accel_gm")
     with pytest.raises(ValueError, match="`cov_every`"):
         F.run(sol.model, sc.measurements, cov_every=0)
+
+
+def test_propagate_equals_the_dense_product(rng):
+    """kalman.propagate (lower triangle from the nonzeros of Phi, mirrored) against numpy's
+    dense Phi P Phi^T + Q_d, Q_d = Q_c T + (A Q_c + Q_c A^T) T / 2, for a sparse A with dense
+    top rows (as an error state's): relative 1e-13, and P exactly symmetric."""
+    n, T = 27, 0.1
+    A = np.zeros((n, n))
+    A[:9] = rng.normal(size=(9, n)) * (rng.uniform(size=(9, n)) < 0.6)
+    A[np.arange(9, n), np.arange(9, n)] = -T * rng.uniform(0, 0.1, n - 9)
+    A *= 0.01
+    Phi = np.zeros((n, n))
+    kalman.transition(A, Phi, np.zeros((n, n)))
+    np.testing.assert_allclose(Phi, np.eye(n) + A + A @ A / 2, rtol=0, atol=1e-15)
+    L = rng.normal(size=(n, n))
+    P = L @ L.T
+    qc = rng.uniform(0, 1, n)
+    expected = Phi @ P @ Phi.T + np.diag(qc) * T + (A * qc[None, :] + qc[:, None] * A.T) * T / 2
+    kalman.propagate(P, Phi, A, qc, T, np.zeros((n, n)), np.zeros((n, n)))
+    np.testing.assert_array_equal(P, P.T)
+    np.testing.assert_allclose(P, expected, rtol=0, atol=1e-13 * np.abs(expected).max())

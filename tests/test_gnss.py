@@ -39,9 +39,26 @@ def test_correlated_error_has_its_sd(rng):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [(dict(rate_hz=50.0), "`rate_hz`"), (dict(sd_ned=(0.1, 0.1)), "`sd_ned`"),
-     (dict(lever_arm_b=(1.0,)), "`lever_arm_b`")],
+    [(dict(rate_hz=50.0), r"^`rate_hz` must be 0 \(no GNSS\) or within \[0.1, 20\] Hz, got 50.0$"),
+     (dict(rate_hz=np.nan), r"^`rate_hz` must be 0"),
+     (dict(sd_ned=(0.1, 0.1)), r"^`sd_ned` must be three numbers"),
+     (dict(sd_ned=(0.1, 0.0, 0.1)), r"^`sd_ned\[1\]` must be finite and positive, got 0.0$"),
+     (dict(sd_ned=(0.1, 0.1, np.inf)), r"^`sd_ned\[2\]` must be finite and positive, got inf$"),
+     (dict(gm_sd_ned=(0.0, -1.0, 0.0)), r"^`gm_sd_ned\[1\]` must be finite and non-negative"),
+     (dict(gm_tau_s=0.0), r"^`gm_tau_s` must be finite and positive, got 0.0$"),
+     (dict(lever_arm_b=(1.0,)), r"^`lever_arm_b` must be three finite numbers"),
+     (dict(lever_arm_b=(1.0, 0.0, np.nan)), r"^`lever_arm_b` must be three finite numbers"),
+     (dict(outages=[(10.0, 5.0)]), r"^`outages\[0\]` must be \[start_s, end_s\], finite, with 0 <= start_s"),
+     (dict(outages=[(0.0, 1.0), (5.0, np.inf)]), r"^`outages\[1\]` must be"),
+     (dict(outages=5), r"^`outages` must be a list"),
+     (dict(offset_s=np.nan), r"^`offset_s` must be finite and non-negative, got nan$")],
 )
 def test_bad_spec(kwargs, match):
     with pytest.raises(ValueError, match=match):
         gnss.GnssSpec(**kwargs)
+
+
+def test_spec_stores_float_tuples():
+    spec = gnss.GnssSpec(sd_ned=[1, 2, 3], lever_arm_b=np.array([0, 0, -1]), outages=[[1, 2]])
+    assert spec.sd_ned == (1.0, 2.0, 3.0) and spec.lever_arm_b == (0.0, 0.0, -1.0)
+    assert spec.outages == [(1.0, 2.0)]

@@ -117,8 +117,24 @@ def test_datasheet_units():
     assert spec.accel.scale_sd == 1e-6
 
 
-def test_bad_spec():
-    with pytest.raises(ValueError, match="`bias_sd` must be finite and non-negative"):
-        sensors.SensorSpec(bias_sd=-1.0)
-    with pytest.raises(ValueError, match="`gm_tau` must be positive"):
-        sensors.SensorSpec(gm_tau=0.0)
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [(dict(bias_sd=-1.0), r"^`bias_sd` must be finite and non-negative, got -1.0$"),
+     (dict(rw=np.nan), r"^`rw` must be finite and non-negative, got nan$"),
+     (dict(white=np.inf), r"^`white` must be finite and non-negative, got inf$"),
+     (dict(quantum="x"), r"^`quantum` must be finite and non-negative, got 'x'$"),
+     (dict(gm_tau=0.0), r"^`gm_tau` must be finite and positive, got 0.0$"),
+     (dict(gm_tau=np.inf), r"^`gm_tau` must be finite and positive, got inf$")],
+)
+def test_bad_spec(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        sensors.SensorSpec(**kwargs)
+
+
+def test_bad_datasheet_names_the_datasheet_key():
+    with pytest.raises(ValueError, match=r"^`drift` is not a gyro datasheet key; one of arw_deg_per_sqrt_h"):
+        sensors.sensor_from_datasheet("gyro", dict(drift=1.0))
+    with pytest.raises(ValueError, match=r"^`scale_ppm` must be a number, got 'abc'$"):
+        sensors.sensor_from_datasheet("accel", dict(scale_ppm="abc"))
+    with pytest.raises(ValueError, match=r"^`gm_tau` must be finite and positive"):  # range: the SI field
+        sensors.sensor_from_datasheet("accel", dict(gm_tau_s=0.0))

@@ -18,14 +18,43 @@ def _runs(rng, n=12):
     return pd.DataFrame(rows)
 
 
-def test_summary_is_mean_with_student_t_interval(rng):
+def test_summary_is_the_mean_with_a_bca_bootstrap_interval(rng):
     runs = _runs(rng)
     s = montecarlo.summary_table(runs).set_index("model")
     x = runs[runs.model == "a"].pos_rms_m.to_numpy()
-    lo, hi = stats.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
-    assert s.loc["a", "pos_rms_m_mean"] == pytest.approx(x.mean())
-    assert s.loc["a", "pos_rms_m_ci95_lo"] == pytest.approx(lo)
-    assert s.loc["a", "pos_rms_m_ci95_hi"] == pytest.approx(hi)
+    assert s.loc["a", "pos_rms_m_mean"] == pytest.approx(x.mean(), rel=1e-15)
+    lo, hi = montecarlo.bootstrap_ci(x)
+    assert (s.loc["a", "pos_rms_m_ci95_lo"], s.loc["a", "pos_rms_m_ci95_hi"]) == (lo, hi)
+    assert list(s.columns[:4]) == ["n_runs", "n_diverged", "n_inconsistent", "n_ok"]
+
+
+def test_bootstrap_interval_agrees_with_scipy_bca(rng):
+    """Same method as scipy.stats.bootstrap(method="BCa"); they differ only by their
+    resamples (Monte Carlo error of 9999 resamples, well below 3 % of the width)."""
+    x = rng.lognormal(0.0, 0.8, 20)
+    lo, hi = montecarlo.bootstrap_ci(x)
+    ref = stats.bootstrap((x,), np.mean, method="BCa", n_resamples=9999,
+                          rng=np.random.default_rng(1)).confidence_interval
+    width = ref.high - ref.low
+    assert abs(lo - ref.low) < 0.03 * width and abs(hi - ref.high) < 0.03 * width
+    assert montecarlo.bootstrap_ci(x) == (lo, hi)  # seeded: identical on every call
+
+
+@pytest.mark.parametrize("x", [[0.5, 0.6, 15.0], [0.0782, 0.0011, 0.1552], [3.0, 70.0]])
+def test_interval_of_a_skewed_small_sample_stays_positive(x):
+    """The symmetric t interval of these goes negative (the issue's 7.82 [-0.671, 16.3] cm
+    was of this kind); the bootstrap bounds are means of resampled values."""
+    x = np.array(x)
+    t_lo, _ = stats.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
+    assert t_lo < 0
+    lo, hi = montecarlo.bootstrap_ci(x)
+    assert x.min() <= lo <= x.mean() <= hi <= x.max() and lo > 0
+
+
+def test_constant_metric_has_a_degenerate_interval():
+    runs = pd.DataFrame({"model": "a", "seed": range(4), "pos_sd_m": 0.03, "diverged": False})
+    s = montecarlo.summary_table(runs).iloc[0]
+    assert s.pos_sd_m_mean == s.pos_sd_m_ci95_lo == s.pos_sd_m_ci95_hi == 0.03
 
 
 def test_compare_is_the_paired_t_test(rng):
@@ -36,6 +65,8 @@ def test_compare_is_the_paired_t_test(rng):
     assert c.mean_diff == pytest.approx(np.mean(b - a))
     assert c.p_value == pytest.approx(stats.ttest_rel(b, a).pvalue)
     assert c.p_wilcoxon == pytest.approx(stats.wilcoxon(b - a).pvalue)
+    lo, hi = stats.t.interval(0.95, len(a) - 1, loc=np.mean(b - a), scale=stats.sem(b - a))
+    assert (c.ci95_lo, c.ci95_hi) == (pytest.approx(lo), pytest.approx(hi))  # differences: t
     assert c.ci95_lo < 0.3 < c.ci95_hi
 
 
@@ -46,6 +77,22 @@ def test_diverged_runs_are_counted_and_left_out(rng):
     assert s.loc["a", "n_diverged"] == 1 and s.loc["a", "pos_rms_m_mean"] < 10
     c = montecarlo.compare_table(runs, [("b", "a")]).iloc[0]
     assert c.n_pairs == 11
+
+
+def test_inconsistent_runs_are_counted_and_kept_unless_excluded(rng):
+    runs = _runs(rng)
+    runs["status"], runs["reason"] = "ok", ""
+    bad = (runs.model == "a") & (runs.seed < 3)
+    runs.loc[bad, ["status", "reason", "pos_rms_m"]] = ["inconsistent", "NIS: ...", 5.0]
+    runs.loc[(runs.model == "a") & (runs.seed == 3), ["diverged", "status"]] = [True, "diverged"]
+    s = montecarlo.summary_table(runs).set_index("model")
+    assert (s.loc["a", ["n_runs", "n_diverged", "n_inconsistent", "n_ok"]] == [12, 1, 3, 8]).all()
+    kept = runs[(runs.model == "a") & ~runs.diverged].pos_rms_m
+    assert s.loc["a", "pos_rms_m_mean"] == pytest.approx(kept.mean())  # inconsistent kept
+    s = montecarlo.summary_table(runs, exclude_inconsistent=True).set_index("model")
+    assert s.loc["a", "pos_rms_m_mean"] == pytest.approx(kept[kept < 5].mean())
+    assert montecarlo.compare_table(runs, [("b", "a")]).iloc[0].n_pairs == 11
+    assert montecarlo.compare_table(runs, [("b", "a")], exclude_inconsistent=True).iloc[0].n_pairs == 8
 
 
 def test_atomic_save_and_load(tmp_path):

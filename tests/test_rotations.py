@@ -45,3 +45,46 @@ def test_small_angle_error_convention():
     C = r.euler_to_dcm([0.1, 0.2, 0.3])
     C_est = (np.eye(3) - r.skew(phi)) @ C
     np.testing.assert_allclose(r.small_angle_error(C_est, C), phi, rtol=1e-3)
+
+
+def _elementary(rph):
+    """C_bn = R3(heading)^T R2(pitch)^T R1(roll)^T from the elementary frame rotations."""
+    r, p, h = rph
+    R1 = np.array([[1, 0, 0], [0, np.cos(r), np.sin(r)], [0, -np.sin(r), np.cos(r)]])
+    R2 = np.array([[np.cos(p), 0, -np.sin(p)], [0, 1, 0], [np.sin(p), 0, np.cos(p)]])
+    R3 = np.array([[np.cos(h), np.sin(h), 0], [-np.sin(h), np.cos(h), 0], [0, 0, 1]])
+    return R3.T @ R2.T @ R1.T
+
+
+def test_euler_kernel_is_the_product_of_elementary_rotations(rng):
+    """euler_to_dcm_into and its numpy form euler_to_dcm against R3^T R2^T R1^T (1e-15)."""
+    rph = _random_rph(rng, 200)
+    C = np.empty((3, 3))
+    for x in rph:
+        r.euler_to_dcm_into(x[0], x[1], x[2], C)
+        np.testing.assert_allclose(C, _elementary(x), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(r.euler_to_dcm(rph.reshape(20, 10, 3)).reshape(200, 3, 3),
+                               [_elementary(x) for x in rph], rtol=0, atol=1e-15)
+
+
+def test_quaternion_kernels(rng):
+    """quat_to_dcm_into against the numpy form; C(p q) = C(p) C(q); the rotation-vector
+    quaternion against Rodrigues' DCM (numpy rotvec_to_dcm), also on its series branch; the
+    normalisation (all 1e-14)."""
+    q = rng.normal(size=(100, 4))
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    C = np.empty((3, 3))
+    for a, b in zip(q[:50], q[50:], strict=True):
+        r.quat_to_dcm_into(a, C)
+        np.testing.assert_array_equal(C, r.quat_to_dcm(a))
+        np.testing.assert_allclose(r.quat_to_dcm(np.array(r.quat_mult(a, b))),
+                                   r.quat_to_dcm(a) @ r.quat_to_dcm(b), atol=1e-14)
+    rv = rng.normal(size=(100, 3)) * np.logspace(-12, 0.5, 100)[:, None]
+    for v in rv:
+        np.testing.assert_allclose(r.quat_to_dcm(np.array(r.rotvec_to_quat(*v))), r.rotvec_to_dcm(v),
+                                   atol=1e-14)
+    out = np.empty(4)
+    r.quat_normalize_into(3.0 * q[0], out)
+    np.testing.assert_allclose(out, q[0], atol=1e-15)
+    r.quat_normalize_into(out * 2.0, out)  # in place
+    np.testing.assert_allclose(out, q[0], atol=1e-15)

@@ -1,9 +1,11 @@
 """Errors against truth, RMS, NEES/NIS and chi-square consistency bands.
 
-Reads stored results (a :class:`insim.filter.Solution` and its
-:class:`insim.scenario.Scenario`); never re-runs a filter. Conventions as in
-:mod:`insim.error_state`: navigation errors estimate minus truth, sensor errors truth minus
-estimate.
+Reads a filter's result (a :class:`insim.navigation.ekf.Solution`) and its
+:class:`insim.simulation.scenario.Scenario` (the truth is ``scenario.reference``); never
+re-runs a filter. Conventions as in :mod:`insim.navigation.error_state`: navigation errors
+estimate minus truth, sensor errors truth minus estimate. The truth's sensor errors go to a
+model's blocks by one rule (:func:`true_sensor_state`), and a quantity's states are found one
+way (:func:`quantity_slices`).
 
 References
 ----------
@@ -20,9 +22,13 @@ from scipy import stats
 
 from ..base import earth
 from ..base.rotations import dcm_to_euler, euler_to_dcm, small_angle_error, wrap_angle
-from ..navigation.error_state import ATT, NAV, POS, VEL, truth_parts
+from ..navigation.error_state import ATT, N_NAV, NAV, POS, VEL, truth_parts
 
 RAD2DEG = 180.0 / np.pi
+SENSORS = slice(N_NAV, None)
+"""The sensor and lever-arm part of the error state (after the navigation states NAV)."""
+ROLL, PITCH, HEADING = range(3)
+"""Columns of Euler-angle arrays (m, 3)."""
 
 
 @dataclass
@@ -48,21 +54,73 @@ def true_sensor_state(solution, scenario, index) -> np.ndarray:
     k = np.maximum(np.asarray(index) - 1, 0)
     out = np.zeros((len(k), model.n_states))
     if scenario.reference.imu_errors is None:  # a recorded log: the sensor errors are unknown
-        out[:, 9:] = np.nan
+        out[:, SENSORS] = np.nan
         return out
     errs = scenario.reference.imu_errors
-    for i, (b, o) in enumerate(zip(model.blocks, model.offsets, strict=True)):
+    for i, b in enumerate(model.blocks):
+        block = model.slice(b.quantity, b.process)
         parts = truth_parts(model.blocks, i)
         if parts == ("lever_arm",):
-            out[:, o:o + 3] = scenario.reference.lever_arm_b
+            out[:, block] = scenario.reference.lever_arm_b
             continue
         e = errs.gyro if b.quantity.startswith("gyro") else errs.accel
         if parts == ("scale",):
-            out[:, o:o + 3] = e.scale
+            out[:, block] = e.scale
             continue
         value = {"constant": e.bias_const, "random_walk": e.bias_rw[k], "gauss_markov": e.bias_gm[k]}
-        out[:, o:o + 3] = sum(value[p] for p in parts)
+        out[:, block] = sum(value[p] for p in parts)
     return out
+
+
+def quantity_slices(model, quantity: str) -> list[slice]:
+    """State slices of every block of ``quantity`` in a model (empty if it has none).
+
+    Built from :meth:`insim.navigation.error_state.FilterModel.slice` per (quantity,
+    process): a model holds each pair once. The one way to find a quantity's states outside
+    the kernels (estimates, sigmas and truth of a quantity all sum over these).
+    """
+    return [model.slice(b.quantity, b.process) for b in model.blocks if b.quantity == quantity]
+
+
+def quantity_total(model, state: np.ndarray, quantity: str) -> np.ndarray:
+    """Sum (m, 3) over a quantity's blocks of a state-shaped array ``state`` (m, n).
+
+    For the filter's ``Solution.sensor`` this is the total estimate of the quantity, for
+    :func:`true_sensor_state` its total truth (every part of the truth, by
+    :func:`~insim.navigation.error_state.truth_parts`). KeyError if the model has no block
+    of that quantity.
+    """
+    slices = quantity_slices(model, quantity)
+    if not slices:
+        raise KeyError(f"model {model.name!r} has no {quantity} block")
+    out = np.zeros((len(state), 3))
+    for s in slices:
+        out += state[:, s]
+    return out
+
+
+def quantity_sigma(model, P: np.ndarray, quantity: str) -> np.ndarray:
+    """Filter sd (m, 3) of a quantity's total, ``sqrt`` of the summed block variances, from
+    covariances ``P`` (m, n, n) (cross-covariances between the blocks left out)."""
+    slices = quantity_slices(model, quantity)
+    if not slices:
+        raise KeyError(f"model {model.name!r} has no {quantity} block")
+    return np.sqrt(sum(np.einsum("kii->ki", P[:, s, s]) for s in slices))
+
+
+def flown_track(scenario, rate_hz: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The flown ground track at about ``rate_hz``, for the flight figure.
+
+    Returns ``(t_s, lla)``: time from the scenario's start (k,) in s and position (k, 3) in
+    rad, rad, m: the truth of a simulation or of a log with a reference, else the log's
+    GNSS antenna positions.
+    """
+    truth = scenario.reference.truth
+    if truth is None:
+        g = scenario.measurements.gnss
+        return g.time - scenario.time[0], np.asarray(g.lla)
+    step = max(1, int(round(1.0 / (rate_hz * np.median(np.diff(truth.time[:100]))))))
+    return truth.time[::step] - truth.time[0], truth.lla[::step]
 
 
 def errors(solution, scenario) -> Errors:
@@ -71,9 +129,8 @@ def errors(solution, scenario) -> Errors:
     truth = scenario.reference.truth
     if truth is None:
         m = len(solution.time)
-        nan = np.full((m, 9), np.nan)
-        return Errors(solution.time, nan, nan[:, :3], np.full((m, solution.model.n_states), np.nan),
-                      np.arange(m) < solution.n_records)
+        return Errors(solution.time, np.full((m, N_NAV), np.nan), np.full((m, 3), np.nan),
+                      np.full((m, solution.model.n_states), np.nan), np.arange(m) < solution.n_records)
     idx = solution.record_index
     m = len(idx)
     valid = np.arange(m) < solution.n_records
@@ -149,7 +206,7 @@ def euler_sigma(solution) -> np.ndarray:
     ``-E^-1 phi`` with ``E`` the Euler-rate-to-n-frame-rate matrix of z-y-x angles.
     """
     rph = dcm_to_euler(np.nan_to_num(solution.C_bn))
-    th, ps = rph[:, 1], rph[:, 2]
+    th, ps = rph[:, PITCH], rph[:, HEADING]
     z = np.zeros_like(th)
     E = np.stack([np.stack([np.cos(th) * np.cos(ps), -np.sin(ps), z], -1),
                   np.stack([np.cos(th) * np.sin(ps), np.cos(ps), z], -1),
@@ -202,20 +259,113 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
         "pos_rms_m": _rms(pos3),
         "pos_max_m": _max(pos3),
         "vel_rms_mps": _rms(np.linalg.norm(nav[:, VEL], axis=1)),
-        "roll_rms_deg": _rms(rph[:, 0]) * RAD2DEG,
-        "pitch_rms_deg": _rms(rph[:, 1]) * RAD2DEG,
-        "heading_rms_deg": _rms(rph[:, 2]) * RAD2DEG,
-        "nees_nav": _mean(e_nav[w]) / 9,
+        "roll_rms_deg": _rms(rph[:, ROLL]) * RAD2DEG,
+        "pitch_rms_deg": _rms(rph[:, PITCH]) * RAD2DEG,
+        "heading_rms_deg": _rms(rph[:, HEADING]) * RAD2DEG,
+        "nees_nav": _mean(e_nav[w]) / N_NAV,
         "diverged": bool(solution.diverged),
         "nis": _mean(nis_v) / 3,
         "nees_full": _mean(full_nees(solution, err)[w]) / solution.model.n_states,
         "pos_sd_m": _mean(np.linalg.norm(sig[w][:, POS], axis=1)),
         "vel_sd_mps": _mean(np.linalg.norm(sig[w][:, VEL], axis=1)),
-        "roll_sd_deg": _mean(esig[w, 0]) * RAD2DEG,
-        "pitch_sd_deg": _mean(esig[w, 1]) * RAD2DEG,
-        "heading_sd_deg": _mean(esig[w, 2]) * RAD2DEG,
+        "roll_sd_deg": _mean(esig[w, ROLL]) * RAD2DEG,
+        "pitch_sd_deg": _mean(esig[w, PITCH]) * RAD2DEG,
+        "heading_sd_deg": _mean(esig[w, HEADING]) * RAD2DEG,
         "innov_rms_m": _rms(np.linalg.norm(solution.innovation[nis_ok], axis=1)),
         "resid_rms_m": _rms(np.linalg.norm(solution.residual[nis_ok], axis=1)),
     }
-    series = {"t_s": t_rel, "nees_nav": e_nav / 9, "err": err, "nis": nis_v / 3}
+    series = {"t_s": t_rel, "nees_nav": e_nav / N_NAV, "err": err, "nis": nis_v / 3}
     return row, series
+
+
+NIS_LEVEL = 0.999
+"""Two-sided level of a run's NIS test (a consistent filter fails it in 0.1 % of runs)."""
+NEES_EPOCH_LEVEL = 0.999
+"""Per-epoch chi-square(9) quantile the navigation NEES is compared with (27.9)."""
+NEES_MAX_FRACTION = 0.1
+"""Largest fraction of scored epochs whose NEES may exceed that quantile."""
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A run's verdict: ``status`` ``"ok"``, ``"inconsistent"`` or ``"diverged"``, and the
+    ``reason`` (empty when ok): the divergence message, or each failed test with its value
+    and bound, ``"; "``-separated, each starting ``NIS:`` or ``NEES:``."""
+
+    status: str
+    reason: str
+
+
+def consistency_verdict(solution, series: dict, skip_s: float = 0.0) -> Verdict:
+    """Is a run consistent? Diverged, or two chi-square tests on its own series.
+
+    Parameters
+    ----------
+    solution : Solution
+        The run (its ``status`` and ``message`` say whether and why it diverged).
+    series : dict
+        The series of :func:`run_metrics`: ``t_s`` (m,) record times from the start,
+        ``nees_nav`` (m,) NEES / 9 at the records (NaN without truth), ``nis`` (g,) NIS / 3
+        at the GNSS epochs.
+    skip_s : float
+        The NEES test looks at the records after this time, as ``nees_nav`` does.
+
+    Returns
+    -------
+    Verdict
+        ``diverged`` if the filter stopped (reason: :attr:`Solution.message`, which test and
+        when); else ``inconsistent`` if a test below fails (reason: each failed test with its
+        value and bound); else ``ok``.
+
+    Notes
+    -----
+    *NIS test* (needs no truth, so replayed logs get it too). The innovations of a
+    consistent filter are white with covariance S, so over a run's N epochs the sum of the
+    NIS is chi-square with 3N degrees of freedom [1]_, and the run's mean NIS / 3 (the
+    ``nis`` column) must lie in the two-sided :data:`NIS_LEVEL` band
+    ``chi2_band(N, 3, NIS_LEVEL)``: [0.956, 1.045] for 3600 epochs. Both sides count: NIS
+    above the band is an overconfident filter, below it an underconfident one. The test
+    gets sharper with N: over 10 h at 1 Hz it detects a mismatch of about 1.5 % in S.
+
+    *NEES test* (where the truth is known). Errors are correlated in time, so the time mean
+    of a run's NEES is not chi-square(9 m) / m and a band on it would flag most matched runs
+    (matched m12 over 1 h: mean NEES / 9 from 0.91 to 1.41 over 20 runs, against a band of
+    [0.96, 1.04] under independence). What does hold at every epoch, however correlated, is
+    that a consistent filter's NEES is chi-square(9). So the test counts the fraction f of
+    scored records (after ``skip_s``, finite) whose NEES exceeds the chi-square(9)
+    :data:`NEES_EPOCH_LEVEL` quantile (27.9). For a consistent filter E[f] = 0.001, and by
+    Markov's inequality P(f > :data:`NEES_MAX_FRACTION`) <= 0.001 / 0.1 = 1 % whatever the
+    correlation (matched m12 and m15 runs of the default experiment reach f = 0.006). The
+    test catches gross overconfidence: a covariance 2 times too small in every direction
+    (NEES ~ 2 chi-square(9)) gives f = 0.12, one 3 times too small f = 0.41. It does not
+    test underconfidence.
+
+    The verdict is a statement about the filter's covariance, not its accuracy: an
+    inconsistent run's errors are still measured, and the tables keep it in the means
+    unless told otherwise (:mod:`insim.experiments.montecarlo`).
+    """
+    if solution.status == "diverged" or solution.diverged:
+        return Verdict("diverged", solution.message or "diverged")
+    failed = []
+    nis_v = _finite(series["nis"])
+    if nis_v.size:
+        mean = float(np.mean(nis_v))
+        lo, hi = chi2_band(nis_v.size, 3, NIS_LEVEL)
+        if not lo <= mean <= hi:
+            side = "overconfident" if mean > hi else "underconfident"
+            failed.append(f"NIS: mean NIS/3 {mean:.4g} outside its {100 * NIS_LEVEL:g} % "
+                          f"chi-square band [{lo:.4g}, {hi:.4g}] over {nis_v.size} epochs "
+                          f"({side})")
+    t = np.asarray(series["t_s"], float)
+    nees_v = np.asarray(series["nees_nav"], float)[t >= skip_s] * N_NAV
+    nees_v = nees_v[np.isfinite(nees_v)]
+    if nees_v.size:
+        q = float(stats.chi2.ppf(NEES_EPOCH_LEVEL, N_NAV))
+        frac = float(np.mean(nees_v > q))
+        if frac > NEES_MAX_FRACTION:
+            failed.append(f"NEES: {100 * frac:.3g} % of {nees_v.size} epochs above the "
+                          f"chi-square({N_NAV}) {100 * NEES_EPOCH_LEVEL:g} % quantile {q:.3g} "
+                          f"(at most {100 * NEES_MAX_FRACTION:g} % allowed: overconfident)")
+    if failed:
+        return Verdict("inconsistent", "; ".join(failed))
+    return Verdict("ok", "")

@@ -3,6 +3,13 @@
 All angles in radians, lengths in metres. Position is geodetic ``lla = (lat, lon, h)``;
 velocity is NED in m/s. Functions broadcast over leading (time) dimensions.
 
+Each formula is written once, as a scalar kernel the compiled navigation loops call: the
+radii and gravity are numba ufuncs (:func:`meridian_radius`, :func:`prime_vertical_radius`,
+:func:`gravity`), the rates njit functions returning 3-tuples (:func:`earth_rate`,
+:func:`transport_rate`); :func:`earth_rate_n` and :func:`transport_rate_n` are their numpy
+(time-major) forms. The rate kernels are inlined into the calling loops
+(``inline="always"``).
+
 References
 ----------
 .. [1] NIMA TR8350.2, *Department of Defense World Geodetic System 1984*, 3rd ed. (2000),
@@ -14,7 +21,7 @@ References
 import math
 
 import numpy as np
-from numba import vectorize
+from numba import njit, vectorize
 
 A = 6378137.0
 """Semi-major axis in m [1]_."""
@@ -87,22 +94,54 @@ def gravity(lat, h):
         1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 / (A * A) * h * h)
 
 
+@njit(cache=True, inline="always")
+def earth_rate(lat):
+    """Earth rotation rate resolved in NED at latitude ``lat`` (rad), a 3-tuple in rad/s
+    [2]_: ``omega_ie_n = Omega_e (cos L, 0, -sin L)``."""
+    return OMEGA_E * math.cos(lat), 0.0, -OMEGA_E * math.sin(lat)
+
+
+@njit(cache=True, inline="always")
+def transport_rate(lat, h, v_N, v_E):
+    """Transport rate ``omega_en_n`` (rate of NED with respect to ECEF), a 3-tuple in rad/s, at
+    latitude ``lat`` (rad), height ``h`` (m) and north/east velocity (m/s) [2]_::
+
+        omega_en_n = (v_E / (R_N + h), -v_N / (R_M + h), -v_E tan L / (R_N + h))
+    """
+    R_M, R_N = meridian_radius(lat), prime_vertical_radius(lat)
+    return (v_E / (R_N + h), -v_N / (R_M + h),
+            -v_E * math.sin(lat) / math.cos(lat) / (R_N + h))
+
+
+@njit(cache=True)
+def _rates_rows(lla, vel, wie, wen):
+    for k in range(lla.shape[0]):
+        wie[k, 0], wie[k, 1], wie[k, 2] = earth_rate(lla[k, 0])
+        wen[k, 0], wen[k, 1], wen[k, 2] = transport_rate(lla[k, 0], lla[k, 2], vel[k, 0], vel[k, 1])
+
+
+def _rates(lla, vel_n):
+    lla = np.asarray(lla, dtype=float)
+    vel_n = np.asarray(vel_n, dtype=float)
+    shape = np.broadcast_shapes(lla.shape, vel_n.shape)
+    flat, vel = (np.ascontiguousarray(np.broadcast_to(x, shape).reshape(-1, 3)) for x in (lla, vel_n))
+    wie, wen = np.empty_like(flat), np.empty_like(flat)
+    _rates_rows(flat, vel, wie, wen)
+    return wie.reshape(shape), wen.reshape(shape)
+
+
 def earth_rate_n(lat):
-    """Earth rotation rate resolved in NED, ``omega_ie_n`` (..., 3) in rad/s."""
+    """Earth rotation rate resolved in NED, ``omega_ie_n`` (..., 3) in rad/s, at latitudes
+    (...,) in rad (:func:`earth_rate`)."""
     lat = np.asarray(lat, dtype=float)
-    return OMEGA_E * np.stack([np.cos(lat), np.zeros_like(lat), -np.sin(lat)], axis=-1)
+    lla = np.stack([lat, np.zeros_like(lat), np.zeros_like(lat)], axis=-1)
+    return _rates(lla, np.zeros_like(lla))[0]
 
 
 def transport_rate_n(lla, vel_n):
-    """Transport rate ``omega_en_n`` (..., 3) in rad/s for position and NED velocity [2]_."""
-    lla = np.asarray(lla, dtype=float)
-    vel_n = np.asarray(vel_n, dtype=float)
-    lat, h = lla[..., 0], lla[..., 2]
-    R_M, R_N = radii(lat)
-    vn, ve = vel_n[..., 0], vel_n[..., 1]
-    return np.stack(
-        [ve / (R_N + h), -vn / (R_M + h), -ve * np.tan(lat) / (R_N + h)], axis=-1
-    )
+    """Transport rate ``omega_en_n`` (..., 3) in rad/s for positions (..., 3) and NED velocities
+    (..., 3) [2]_ (:func:`transport_rate`)."""
+    return _rates(lla, vel_n)[1]
 
 
 def lla_to_ecef(lla):

@@ -3,8 +3,15 @@
 Conventions (see the package docstring): ``C_bn`` maps body (forward-right-down) vectors to
 NED; Euler angles are (roll, pitch, heading) in rad with the aerospace z-y-x sequence, so
 ``C_bn = R3(heading)^T R2(pitch)^T R1(roll)^T``; quaternions are scalar-first
-``q = (w, x, y, z)`` with ``C(q)`` equal to ``C_bn`` for ``q_bn``. All functions are
+``q = (w, x, y, z)`` with ``C(q)`` equal to ``C_bn`` for ``q_bn``. All numpy functions are
 vectorised over leading (time) dimensions.
+
+Each formula is written once, as a scalar numba kernel that the compiled navigation loops
+call (:func:`quat_mult`, :func:`rotvec_to_quat`, :func:`quat_to_dcm_into`,
+:func:`quat_normalize_into`, :func:`euler_to_dcm_into`, :func:`wrap_angle`); the numpy
+functions :func:`euler_to_dcm` and :func:`quat_to_dcm` loop over those kernels. The kernels
+are compiled with ``inline="always"``: numba inlines them into the calling loops, so a
+formula kept in one place costs no call.
 
 References
 ----------
@@ -15,7 +22,7 @@ References
 import math
 
 import numpy as np
-from numba import vectorize
+from numba import njit, vectorize
 
 
 @vectorize(["f8(f8)"], cache=True)
@@ -23,6 +30,112 @@ def wrap_angle(a):
     """Angle wrapped to [-pi, pi) in rad. A numba ufunc: vectorised from numpy, and callable
     on scalars inside compiled kernels."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True, inline="always")
+def quat_mult(p, q):
+    """Hamilton product ``p q`` of scalar-first quaternions (any 4-indexable), as a 4-tuple.
+
+    ``p q = (p_w q_w - p_v . q_v,  p_w q_v + q_w p_v + p_v x q_v)``; for rotations,
+    ``C(p q) = C(p) C(q)``.
+    """
+    return (p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
+            p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+            p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
+            p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0])
+
+
+@njit(cache=True, inline="always")
+def rotvec_to_quat(x, y, z):
+    """Unit quaternion (4-tuple) of the rotation vector ``r = (x, y, z)`` in rad.
+
+    ``q = (cos(a/2), sin(a/2) r / a)`` with ``a = |r|``; below ``a^2 = 1e-16`` the series
+    ``sin(a/2)/a = 1/2 - a^2/48``, ``cos(a/2) = 1 - a^2/8``.
+    """
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-16:
+        s = 0.5 - a2 / 48.0
+        c = 1.0 - a2 / 8.0
+    else:
+        a = math.sqrt(a2)
+        s = math.sin(a / 2) / a
+        c = math.cos(a / 2)
+    return c, s * x, s * y, s * z
+
+
+@njit(cache=True, inline="always")
+def quat_to_dcm_into(q, C):
+    """Write the DCM of the unit quaternion ``q`` (4-indexable, scalar first) into ``C`` (3, 3).
+
+    ``C = (w^2 - v.v) I + 2 v v^T + 2 w [v x]`` with ``v = (x, y, z)`` [1]_ (eq. 2.34).
+    """
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    C[0, 0] = w * w + x * x - y * y - z * z
+    C[0, 1] = 2 * (x * y - w * z)
+    C[0, 2] = 2 * (x * z + w * y)
+    C[1, 0] = 2 * (x * y + w * z)
+    C[1, 1] = w * w - x * x + y * y - z * z
+    C[1, 2] = 2 * (y * z - w * x)
+    C[2, 0] = 2 * (x * z - w * y)
+    C[2, 1] = 2 * (y * z + w * x)
+    C[2, 2] = w * w - x * x - y * y + z * z
+
+
+@njit(cache=True, inline="always")
+def quat_normalize_into(q, out):
+    """``out = q / |q|`` for a quaternion ``q`` (4-indexable); ``out`` (4,) may be ``q`` itself."""
+    nq = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    out[0] = w / nq
+    out[1] = x / nq
+    out[2] = y / nq
+    out[3] = z / nq
+
+
+@njit(cache=True, inline="always")
+def euler_to_dcm_into(roll, pitch, heading, C):
+    """Write ``C_bn = R3(heading)^T R2(pitch)^T R1(roll)^T`` (angles in rad) into ``C`` (3, 3)
+    [1]_ (eq. 2.22)::
+
+        [[cp ch, -cr sh + sr sp ch,  sr sh + cr sp ch],
+         [cp sh,  cr ch + sr sp sh, -sr ch + cr sp sh],
+         [-sp,    sr cp,             cr cp           ]]
+    """
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    sh, ch = math.sin(heading), math.cos(heading)
+    C[0, 0] = cp * ch
+    C[0, 1] = -cr * sh + sr * sp * ch
+    C[0, 2] = sr * sh + cr * sp * ch
+    C[1, 0] = cp * sh
+    C[1, 1] = cr * ch + sr * sp * sh
+    C[1, 2] = -sr * ch + cr * sp * sh
+    C[2, 0] = -sp
+    C[2, 1] = sr * cp
+    C[2, 2] = cr * cp
+
+
+@njit(cache=True)
+def _euler_to_dcm_rows(rph, out):
+    for k in range(rph.shape[0]):
+        euler_to_dcm_into(rph[k, 0], rph[k, 1], rph[k, 2], out[k])
+
+
+@njit(cache=True)
+def _quat_to_dcm_rows(q, out):
+    for k in range(q.shape[0]):
+        quat_to_dcm_into(q[k], out[k])
+
+
+def _rows(fn, x, width):
+    """Apply a row kernel ``fn(rows (N, width), out (N, 3, 3))`` over the leading dimensions."""
+    x = np.asarray(x, dtype=float)
+    if x.shape[-1:] != (width,):
+        raise ValueError(f"last dimension must be {width}, got shape {x.shape}")
+    flat = np.ascontiguousarray(x.reshape(-1, width))
+    out = np.empty((flat.shape[0], 3, 3))
+    fn(flat, out)
+    return out.reshape(x.shape[:-1] + (3, 3))
 
 
 def skew(v):
@@ -40,19 +153,9 @@ def skew(v):
 
 
 def euler_to_dcm(rph):
-    """``C_bn`` (..., 3, 3) from (roll, pitch, heading) (..., 3) in rad [1]_ (eq. 2.22)."""
-    rph = np.asarray(rph, dtype=float)
-    sr, cr = np.sin(rph[..., 0]), np.cos(rph[..., 0])
-    sp, cp = np.sin(rph[..., 1]), np.cos(rph[..., 1])
-    sh, ch = np.sin(rph[..., 2]), np.cos(rph[..., 2])
-    return np.stack(
-        [
-            np.stack([cp * ch, -cr * sh + sr * sp * ch, sr * sh + cr * sp * ch], axis=-1),
-            np.stack([cp * sh, cr * ch + sr * sp * sh, -sr * ch + cr * sp * sh], axis=-1),
-            np.stack([-sp, sr * cp, cr * cp], axis=-1),
-        ],
-        axis=-2,
-    )
+    """``C_bn`` (..., 3, 3) from (roll, pitch, heading) (..., 3) in rad [1]_ (eq. 2.22), by
+    :func:`euler_to_dcm_into`."""
+    return _rows(_euler_to_dcm_rows, rph, 3)
 
 
 def dcm_to_euler(C_bn):
@@ -65,17 +168,9 @@ def dcm_to_euler(C_bn):
 
 
 def quat_to_dcm(q):
-    """DCM (..., 3, 3) of unit quaternions (..., 4), scalar first [1]_ (eq. 2.34)."""
-    q = np.asarray(q, dtype=float)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack(
-        [
-            np.stack([w*w + x*x - y*y - z*z, 2 * (x*y - w*z), 2 * (x*z + w*y)], axis=-1),
-            np.stack([2 * (x*y + w*z), w*w - x*x + y*y - z*z, 2 * (y*z - w*x)], axis=-1),
-            np.stack([2 * (x*z - w*y), 2 * (y*z + w*x), w*w - x*x - y*y + z*z], axis=-1),
-        ],
-        axis=-2,
-    )
+    """DCM (..., 3, 3) of unit quaternions (..., 4), scalar first [1]_ (eq. 2.34), by
+    :func:`quat_to_dcm_into`."""
+    return _rows(_quat_to_dcm_rows, q, 4)
 
 
 def dcm_to_quat(C):

@@ -8,9 +8,9 @@ are converted through :mod:`insim.base.units`.
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass, field, fields
-
-import numpy as np
 
 from . import units
 
@@ -18,6 +18,11 @@ from . import units
 @dataclass
 class SensorSpec:
     """Error spec of one sensor triad in SI units (rad, s, m). Zero switches a process off.
+
+    Every value must be finite and non-negative (``gm_tau`` positive); construction raises
+    :class:`ValueError` naming the field, e.g. ``"`bias_sd` must be finite and non-negative,
+    got -1.0"``. The upper bounds depend on the triad (rad/s or m/s^2): :class:`ImuSpec` and
+    :func:`sensor_from_datasheet` check them (:data:`DATASHEET_MAX`).
 
     Gyros: ``bias_sd`` rad/s, ``rw`` rad/s/sqrt(s), ``gm_sd`` rad/s, ``white`` rad/sqrt(s).
     Accelerometers: ``bias_sd`` m/s^2, ``rw`` m/s^2/sqrt(s), ``gm_sd`` m/s^2,
@@ -36,19 +41,37 @@ class SensorSpec:
 
     def __post_init__(self):
         for f in fields(self):
-            v = getattr(self, f.name)
-            if not np.isfinite(v) or v < 0:
-                raise ValueError(f"`{f.name}` must be finite and non-negative, got {v}")
-        if self.gm_tau <= 0:
-            raise ValueError("`gm_tau` must be positive")
+            value = getattr(self, f.name)
+            positive = f.name == "gm_tau"
+            if (not isinstance(value, numbers.Real) or isinstance(value, bool) or not math.isfinite(value)
+                    or value < 0 or (positive and value == 0)):
+                requirement = "finite and positive" if positive else "finite and non-negative"
+                shown = value if isinstance(value, numbers.Real) else repr(value)
+                raise ValueError(f"`{f.name}` must be {requirement}, got {shown}")
 
 
 @dataclass
 class ImuSpec:
-    """Gyro and accelerometer error specs (SI) of an IMU."""
+    """Gyro and accelerometer error specs (SI) of an IMU.
+
+    Construction checks each triad against the physical bounds of :data:`DATASHEET_MAX` and
+    raises :class:`ValueError` naming the field, e.g. ``"`gyro.bias_sd` must be at most
+    0.175 (36000 deg/h), got 1.0"``.
+    """
 
     gyro: SensorSpec = field(default_factory=SensorSpec)
     accel: SensorSpec = field(default_factory=SensorSpec)
+
+    def __post_init__(self):
+        for kind in ("gyro", "accel"):
+            spec = getattr(self, kind)
+            if not isinstance(spec, SensorSpec):
+                raise ValueError(f"`{kind}` must be a SensorSpec, got {spec!r}")
+            for si, (key, unit) in DATASHEET_KEYS[kind].items():
+                value, top = getattr(spec, si), DATASHEET_MAX[kind][si]
+                if value > top * unit:
+                    raise ValueError(f"`{kind}.{si}` must be at most {top * unit:.3g} ({top:g} "
+                                     f"{_UNIT_NAMES[key]}), got {value}")
 
     @classmethod
     def from_datasheet(cls, gyro: dict, accel: dict) -> ImuSpec:
@@ -81,14 +104,47 @@ DATASHEET_KEYS = {
 }
 """Datasheet key and SI conversion factor of each :class:`SensorSpec` field, per triad."""
 
+DATASHEET_MAX = {
+    "gyro": {"bias_sd": 36000.0, "rw": 36000.0, "gm_sd": 36000.0, "gm_tau": 1e8, "scale_sd": 1e5,
+             "white": 100.0, "misalign_sd": 36000.0, "quantum": 3600.0},
+    "accel": {"bias_sd": 1e6, "rw": 1e6, "gm_sd": 1e6, "gm_tau": 1e8, "scale_sd": 1e5,
+              "white": 100.0, "misalign_sd": 36000.0, "quantum": 1.0},
+}
+"""Largest accepted value of each :class:`SensorSpec` field, in the datasheet unit of its key
+(:data:`DATASHEET_KEYS`): far beyond any real sensor (a gyro bias of 10 deg/s, an
+accelerometer bias of 1 g, scale factors of 10 %, misalignments of 10 deg, a Gauss-Markov
+time of 3 years), so only absurd values are refused."""
+
+_UNIT_NAMES = {
+    "bias_deg_per_h": "deg/h", "rw_deg_per_h_per_sqrt_h": "deg/h/sqrt(h)", "gm_sd_deg_per_h": "deg/h",
+    "gm_tau_s": "s", "scale_ppm": "ppm", "arw_deg_per_sqrt_h": "deg/sqrt(h)", "misalign_arcsec": "arcsec",
+    "quantum_arcsec": "arcsec", "bias_micro_g": "micro-g", "rw_micro_g_per_sqrt_h": "micro-g/sqrt(h)",
+    "gm_sd_micro_g": "micro-g", "vrw_m_per_s_per_sqrt_h": "m/s/sqrt(h)", "quantum_m_per_s": "m/s",
+}
+"""The unit of each datasheet key, for messages."""
+
 
 def sensor_from_datasheet(kind: str, values: dict) -> SensorSpec:
-    """A triad's SensorSpec from datasheet values (``kind`` ``gyro`` or ``accel``)."""
+    """A triad's SensorSpec from datasheet values (``kind`` ``gyro`` or ``accel``).
+
+    A key that is not one of :data:`DATASHEET_KEYS`, a value that is not a number or a value
+    above its bound in :data:`DATASHEET_MAX` raises :class:`ValueError` naming the datasheet
+    key (``"`bias_deg_per_h` must be at most 36000 deg/h, got 1e+300"``); a value that is not
+    finite or is negative raises it (from :class:`SensorSpec`) naming the SI field.
+    """
     keys = DATASHEET_KEYS[kind]
     known = {k for k, _ in keys.values()}
     unknown = sorted(set(values) - known)
     if unknown:
-        raise ValueError(f"unknown {kind} key `{unknown[0]}`; one of {', '.join(sorted(known))}")
+        raise ValueError(f"`{unknown[0]}` is not a {kind} datasheet key; one of {', '.join(sorted(known))}")
+    for k, v in values.items():
+        if not isinstance(v, numbers.Real) or isinstance(v, bool):
+            raise ValueError(f"`{k}` must be a number, got {v!r}")
     default = {"gm_tau_s": SensorSpec.gm_tau}
-    return SensorSpec(**{f: float(values.get(k, default.get(k, 0.0))) * u
+    spec = SensorSpec(**{f: float(values.get(k, default.get(k, 0.0))) * u
                          for f, (k, u) in keys.items()})
+    for f, (k, _) in keys.items():
+        top = DATASHEET_MAX[kind][f]
+        if k in values and values[k] > top:
+            raise ValueError(f"`{k}` must be at most {top:g} {_UNIT_NAMES[k]}, got {values[k]}")
+    return spec

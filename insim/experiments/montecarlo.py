@@ -7,12 +7,50 @@ joblib with the configured backend (``loky`` processes, ``threading``, or ``dask
 Results travel back to the main process, which writes each (model, run) atomically as
 ``runs/<model>_run<r>.npz`` (temporary file, then ``os.replace``). A rerun into the same
 directory reuses every stored result whose fingerprint matches and computes only what is
-missing, so an interrupted study resumes and the tables come out identical.
+missing, so an interrupted study resumes and the tables come out identical. Run 0's results
+also carry the flown ground track, and the figure runs' the per-epoch figure series, so the
+figures (:mod:`insim.experiments.plots`, drawn by the caller) need nothing but the stored
+results. The runner imports neither the configuration nor the plots.
 
-Tables (the contract of DESIGN.md): ``runs.csv``, ``summary.csv`` (mean and Student-t 95 %
-interval over non-diverged runs), ``compare.csv`` (paired differences by run: mean, t
+Storage safety: every result file carries the fingerprint of its configuration
+(:func:`insim.experiments.study.fingerprint`) and the version of the result layout
+(:data:`RESULTS_VERSION`). A run directory that holds results of another configuration is
+refused (:func:`check_results`, a :class:`~insim.experiments.rundir.RunDirError`), never
+overwritten; a damaged file (empty, truncated, not an insim result) or one of an older layout
+is recomputed, with a note on stderr; the tables check every stored fingerprint again when
+they are built. Files are written atomically and with the user's umask (like every other
+file; ``tempfile.mkstemp`` alone would leave 0600). :func:`run_study` holds the run
+directory's lock (:class:`~insim.experiments.rundir.RunDirLock`) while it writes.
+
+Each run gets a verdict (:func:`insim.analysis.metrics.consistency_verdict`): ``status`` ok,
+inconsistent (a chi-square consistency test failed) or diverged (a divergence test of the
+filter tripped), with the ``reason``. Diverged runs stay out of every mean; inconsistent runs
+are kept by default (``StudySpec.exclude_inconsistent`` leaves them out), counted, and
+reported loudly on the console.
+
+Tables (the contract of DESIGN.md): ``runs.csv``, ``summary.csv`` (counts; mean and 95 %
+interval over the runs kept), ``compare.csv`` (paired differences by run: mean, t
 interval, two-sided paired t-test p-value, and the Wilcoxon signed-rank p-value beside it)
 and ``nees.csv`` (run-averaged NEES/9 and NIS/3 per epoch with their chi-square bands).
+
+Intervals. ``summary.csv``'s ``<metric>_ci95_lo/_hi`` are bias-corrected and accelerated
+(BCa) bootstrap intervals of the mean [1]_: :data:`BOOTSTRAP_RESAMPLES` resamples drawn with
+a fixed seed (:data:`BOOTSTRAP_SEED`), so the tables are byte-identical on a rerun. Every
+bound is a quantile of resampled means, so it lies between the smallest and the largest run
+value: an RMS, a max, an sd or a NEES (positive and right-skewed) never gets a negative
+bound, which the symmetric Student-t interval gives at small n (``7.82 [-0.671, 16.3]``
+cm). BCa corrects the percentile interval for the skew of the mean's distribution
+(the acceleration, from the jackknife) and for its median bias. Its coverage is approximate
+and falls short of 95 % at very small n (at n = 2 it is the range of the two values); a
+constant metric gets the degenerate interval [mean, mean]. ``compare.csv`` keeps the
+Student-t interval for paired differences: a difference can be negative, the differences of
+paired runs are close to symmetric, and the paired t-test beside it uses the same t
+distribution (the Wilcoxon p-value is there for when they are not).
+
+References
+----------
+.. [1] B. Efron, "Better bootstrap confidence intervals", *J. Am. Stat. Assoc.* 82 (1987),
+       171-185; B. Efron, R. Tibshirani, *An Introduction to the Bootstrap* (1993), ch. 14.
 """
 
 from __future__ import annotations
@@ -20,7 +58,12 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
+import re
+import secrets
+import sys
+import warnings
+import zipfile
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -29,20 +72,50 @@ from scipy import stats
 
 from ..analysis import metrics
 from ..navigation import ekf as nav_filter
+from ..navigation.error_state import N_NAV, QUANTITIES
 from ..simulation import scenario
+from . import rundir
+from .rundir import RunDirError, RunDirLock
 from .study import StudySpec, fingerprint
 
 RUN_COLUMNS = ["model", "seed", "pos_rms_m", "pos_max_m", "vel_rms_mps", "roll_rms_deg",
                "pitch_rms_deg", "heading_rms_deg", "nees_nav", "diverged"]
 EXTRA_COLUMNS = ["nis", "nees_full", "pos_sd_m", "vel_sd_mps", "roll_sd_deg", "pitch_sd_deg",
                  "heading_sd_deg", "innov_rms_m", "resid_rms_m", "n_states", "base_seed"]
-NON_METRICS = {"model", "seed", "diverged", "n_states", "base_seed"}
+STATUS_COLUMNS = ["status", "reason"]
+"""The last columns of ``runs.csv``: the run's verdict, ok | inconsistent | diverged, and why
+(:func:`insim.analysis.metrics.consistency_verdict`)."""
+NON_METRICS = {"model", "seed", "diverged", "n_states", "base_seed", *STATUS_COLUMNS}
+RESULTS_VERSION = 2
+"""Layout of the stored results; a stored result of another version is recomputed (2: rows
+carry ``status`` and ``reason``). Bump it whenever ``run_task``'s rows or series change."""
+BOOTSTRAP_RESAMPLES = 9999
+"""Resamples of the BCa bootstrap intervals of ``summary.csv``."""
+BOOTSTRAP_SEED = 20080101
+"""Seed of the bootstrap resampling (fixed: the tables are byte-identical on a rerun)."""
+Note = Callable[[str], None]
 
 
 # --- one task -------------------------------------------------------------------------------
-def _series(sol, sc, row_series, full: bool) -> dict:
+TRACK_RUN = 0
+"""The run whose stored results carry the flown track (the truth is the same in every run)."""
+
+
+def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
+    """The per-epoch series stored with one (model, run) result.
+
+    Always: ``t_s`` (m,) record times from the start (s), ``nees_nav`` (m,) NEES / 9,
+    ``gnss_t_s`` (g,) and ``nis`` (g,) NIS / 3. With ``track``: the flown ground track for
+    the flight figure, ``track_t_s`` (k,) s and ``track_lla`` (k, 3) rad/rad/m at about 1 Hz
+    (:func:`insim.analysis.metrics.flown_track`). With ``full`` (the figure runs): errors,
+    sigmas, innovations and residuals, and per sensor quantity of the model its total
+    estimate ``est_<q>``, sd ``sd_<q>`` and, when the truth is known, its total truth
+    ``true_<q>`` (all (m, 3) or (g, 3), SI units).
+    """
     out = {"t_s": row_series["t_s"], "nees_nav": row_series["nees_nav"],
            "gnss_t_s": sol.gnss_time - sc.time[0], "nis": row_series["nis"]}
+    if track:
+        out["track_t_s"], out["track_lla"] = metrics.flown_track(sc)
     if not full:
         return out
     err = row_series["err"]
@@ -50,33 +123,24 @@ def _series(sol, sc, row_series, full: bool) -> dict:
         nav_err=err.nav, rph_err=err.rph, sigma=sol.sigma, rph_sigma=metrics.euler_sigma(sol),
         innovation=sol.innovation, innovation_sd=np.sqrt(np.einsum("kii->ki", sol.S)),
         residual=sol.residual)
-    idx = sol.record_index
-    for q in ("gyro_bias", "accel_bias", "gyro_scale", "accel_scale", "lever_arm"):
-        if sol.model.has(q):
-            out[f"est_{q}"] = sol.estimate(q)
-            out[f"sd_{q}"] = np.sqrt(sum(np.einsum("kii->ki", sol.P[:, s, s])
-                                         for s in _all_slices(sol.model, q)))
-            if sc.reference.imu_errors is None:
-                continue
-            e = sc.reference.imu_errors.gyro if q.startswith("gyro") else sc.reference.imu_errors.accel
-            if q == "lever_arm":
-                out[f"true_{q}"] = np.broadcast_to(sc.reference.lever_arm_b, out[f"est_{q}"].shape)
-            elif q.endswith("scale"):
-                out[f"true_{q}"] = np.broadcast_to(e.scale, out[f"est_{q}"].shape)
-            else:
-                k = np.maximum(idx - 1, 0)
-                out[f"true_{q}"] = e.bias_const + e.bias_rw[k] + e.bias_gm[k]
+    truth = metrics.true_sensor_state(sol, sc, sol.record_index)
+    for q in QUANTITIES:
+        if not metrics.quantity_slices(sol.model, q):
+            continue
+        out[f"est_{q}"] = metrics.quantity_total(sol.model, sol.sensor, q)
+        out[f"sd_{q}"] = metrics.quantity_sigma(sol.model, sol.P, q)
+        true_q = metrics.quantity_total(sol.model, truth, q)
+        if np.all(np.isfinite(true_q)):
+            out[f"true_{q}"] = true_q
     return out
 
 
-def _all_slices(model, quantity):
-    return [slice(o, o + 3) for b, o in zip(model.blocks, model.offsets, strict=True)
-            if b.quantity == quantity]
-
-
 def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict:
-    """Realise run ``run`` (or load the replayed log) and run the given models on it;
-    returns {model: result}."""
+    """Realise run ``run`` (or load the replayed log) and run the given models on it.
+
+    Returns {model: {"row": runs.csv row, "series": per-epoch arrays}}; ``full`` keeps the
+    figure series (see :func:`_series`), and run :data:`TRACK_RUN` carries the flown track.
+    """
     if spec.replay is not None:
         from ..simulation.replay import replay_scenario
 
@@ -88,22 +152,37 @@ def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict:
         model = spec.models[name]
         sol = nav_filter.run(model, sc.measurements, cov_every=spec.cov_every)
         row, ser = metrics.run_metrics(sol, sc, spec.skip_s)
-        row.update(model=name, seed=run, n_states=model.n_states, base_seed=spec.seed)
-        out[name] = {"row": row, "series": _series(sol, sc, ser, full)}
+        verdict = metrics.consistency_verdict(sol, ser, spec.skip_s)
+        row.update(model=name, seed=run, n_states=model.n_states, base_seed=spec.seed,
+                   status=verdict.status, reason=verdict.reason)
+        out[name] = {"row": row, "series": _series(sol, sc, ser, full, track=run == TRACK_RUN)}
     return out
 
 
 # --- storage ---------------------------------------------------------------------------------
+RUN_FILE = re.compile(r"^(?P<model>.+)_run(?P<run>\d{5,})\.npz$")
+"""Names of stored results, ``<model>_run<r>.npz`` (see :func:`run_path`)."""
+
+
 def run_path(out_dir: Path, model: str, run: int) -> Path:
     return Path(out_dir) / "runs" / f"{model}_run{run:05d}.npz"
 
 
-def _atomic(path: Path, write):
+def _atomic(path: Path, write) -> None:
+    """Write ``path`` atomically: ``write(tmp)`` into a new temporary file beside it, then
+    ``os.replace``. The temporary file is created with mode 0666, which the kernel reduces by
+    the umask as for any new file (``tempfile.mkstemp`` would leave 0600)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    while True:
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            break
+        except FileExistsError:
+            continue
     os.close(fd)
     try:
-        write(tmp)
+        write(tmp)  # opens the existing file by name: its mode stays
         os.replace(tmp, path)
     finally:
         with contextlib.suppress(FileNotFoundError):
@@ -114,30 +193,105 @@ def save_result(path: Path, result: dict, fp: str) -> None:
     def write(tmp):
         with open(tmp, "wb") as f:
             np.savez(f, _row=json.dumps(result["row"]), _fingerprint=fp,
+                     _version=RESULTS_VERSION,
                      **{k: np.asarray(v) for k, v in result["series"].items()})
     _atomic(path, write)
 
 
+_UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+"""What reading a damaged result raises (empty: EOFError; truncated: BadZipFile, ...)."""
+
+
 def load_result(path: Path) -> dict | None:
+    """A stored result: ``row``, ``fingerprint``, ``version`` and ``series``; None if the file
+    cannot be read (missing, empty, truncated, not an insim result)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             return {"row": json.loads(str(z["_row"])), "fingerprint": str(z["_fingerprint"]),
+                    "version": int(z["_version"]) if "_version" in z.files else 1,
                     "series": {k: z[k] for k in z.files if not k.startswith("_")}}
-    except (OSError, ValueError, KeyError):
-        return None  # unreadable (e.g. foreign file): recompute
+    except _UNREADABLE:
+        return None
+
+
+def stored_header(path: Path) -> tuple[str, int] | None:
+    """``(fingerprint, version)`` of a stored result, reading nothing else (None if the file
+    cannot be read; results written before versions existed are version 1)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            version = int(z["_version"]) if "_version" in z.files else 1
+            return str(z["_fingerprint"]), version
+    except _UNREADABLE:
+        return None
 
 
 def stored_fingerprint(path: Path) -> str | None:
     """The fingerprint of a stored result, reading nothing else (None if unreadable)."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return str(z["_fingerprint"])
-    except (OSError, ValueError, KeyError):
-        return None
+    header = stored_header(path)
+    return None if header is None else header[0]
 
 
 def write_csv(df: pd.DataFrame, path: Path) -> None:
     _atomic(Path(path), lambda tmp: df.to_csv(tmp, index=False, float_format="%.10g"))
+
+
+def _stderr_note(message: str) -> None:
+    print(f"insim: note: {message}", file=sys.stderr)
+
+
+def _fingerprints(spec: StudySpec, names: Iterable[str]) -> dict[str, str | None]:
+    """Fingerprints by model name; None for a name the configuration does not define."""
+    known = spec.config.get("model", {}) if spec.config else {}
+    return {m: fingerprint(spec, m) if m in known else None for m in names}
+
+
+def scan_results(spec: StudySpec, out_dir: Path) -> dict[str, list[Path]]:
+    """Classify every stored result ``runs/<model>_run<r>.npz`` of a run directory.
+
+    Returns lists of paths under ``"current"`` (this configuration, this layout),
+    ``"stale"`` (this configuration, an older layout: recompute), ``"damaged"`` (cannot be
+    read: recompute) and ``"foreign"`` (another configuration: its fingerprint differs from
+    this study's for that model, or the model is unknown to this configuration).
+    Temporary files of an interrupted write are ignored.
+    """
+    out: dict[str, list[Path]] = {"current": [], "stale": [], "damaged": [], "foreign": []}
+    runs_dir = Path(out_dir) / "runs"
+    if not runs_dir.is_dir():
+        return out
+    files = {p: m["model"] for p in sorted(runs_dir.iterdir())
+             if (m := RUN_FILE.match(p.name)) is not None}
+    fps = _fingerprints(spec, set(files.values()))
+    for p, model in files.items():
+        header = stored_header(p)
+        if header is None:
+            out["damaged"].append(p)
+        elif header[0] != fps[model]:
+            out["foreign"].append(p)
+        elif header[1] != RESULTS_VERSION:
+            out["stale"].append(p)
+        else:
+            out["current"].append(p)
+    return out
+
+
+def _foreign_error(out_dir: Path, path: Path) -> RunDirError:
+    return RunDirError(f"`hydra.run.dir`: {out_dir} holds results of another configuration "
+                       f"(runs/{path.name}); choose another run directory, or delete runs/ to "
+                       "start over")
+
+
+def check_results(spec: StudySpec, out_dir: Path) -> dict[str, list[Path]]:
+    """Refuse a run directory that holds another configuration's results.
+
+    Returns :func:`scan_results`'s classification; raises
+    :class:`~insim.experiments.rundir.RunDirError` (one line, naming the first foreign file)
+    if any stored result is foreign. Results of the same configuration for models or runs
+    this study does not use are accepted (a subset, or fewer seeds, of an earlier study).
+    """
+    scan = scan_results(spec, out_dir)
+    if scan["foreign"]:
+        raise _foreign_error(out_dir, scan["foreign"][0])
+    return scan
 
 
 # --- execution -------------------------------------------------------------------------------
@@ -166,26 +320,64 @@ def _backend(spec: StudySpec):
             cluster.close()
 
 
-def missing(spec: StudySpec, out_dir: Path) -> dict[int, list[str]]:
-    """Runs still to compute: {run: [models]} (stored results with a foreign fingerprint or
-    unreadable files count as missing)."""
+def _in_study(spec: StudySpec, path: Path) -> tuple[str, int] | None:
+    """(model, run) of a stored result's name if the study uses it, else None."""
+    m = RUN_FILE.match(path.name)
+    if m is None or m["model"] not in spec.models or int(m["run"]) >= spec.seeds:
+        return None
+    return m["model"], int(m["run"])
+
+
+def _note_files(note: Note, paths: list[Path], one: str, many: str) -> None:
+    """One note for stored results that are recomputed (``one``/``many``: what is wrong with
+    them, singular and plural)."""
+    if not paths:
+        return
+    names = ", ".join(f"runs/{p.name}" for p in paths[:3]) + (", ..." if len(paths) > 3 else "")
+    if len(paths) == 1:
+        note(f"{names} {one}; recomputing it")
+    else:
+        note(f"{len(paths)} stored results {many}: {names}; recomputing them")
+
+
+def missing(spec: StudySpec, out_dir: Path, note: Note | None = None,
+            redo: Iterable[tuple[str, int]] = ()) -> dict[int, list[str]]:
+    """Runs still to compute: {run: [models]}.
+
+    A (model, run) is missing when no result of this configuration and layout is stored
+    for it: none at all, a damaged file, a file of an older layout (each noted through
+    ``note``), or one of ``redo``. Raises :class:`~insim.experiments.rundir.RunDirError` if
+    a stored result belongs to another configuration (:func:`check_results`).
+    """
+    scan = check_results(spec, out_dir)
+    if note is not None:
+        _note_files(note, [p for p in scan["damaged"] if _in_study(spec, p)],
+                    "is damaged (empty, truncated or not an insim result)",
+                    "are damaged (empty, truncated or not insim results)")
+        _note_files(note, [p for p in scan["stale"] if _in_study(spec, p)],
+                    "was written by an older insim", "were written by an older insim")
+    current = {_in_study(spec, p) for p in scan["current"]} - set(redo)
     todo: dict[int, list[str]] = {}
-    fps = {m: fingerprint(spec, m) for m in spec.models}
     for run in range(spec.seeds):
         for name in spec.models:
-            p = run_path(out_dir, name, run)
-            if not (p.exists() and stored_fingerprint(p) == fps[name]):
+            if (name, run) not in current:
                 todo.setdefault(run, []).append(name)
     return todo
 
 
-def execute(spec: StudySpec, out_dir: Path) -> int:
-    """Compute every missing (model, run) of a study into ``out_dir/runs``; returns how many
-    tasks ran."""
+def execute(spec: StudySpec, out_dir: Path, note: Note | None = _stderr_note,
+            redo: Iterable[tuple[str, int]] = ()) -> int:
+    """Compute every missing (model, run) of a study into ``out_dir/runs`` (see
+    :func:`missing`; ``redo`` forces some); returns how many tasks ran.
+
+    Raises :class:`~insim.experiments.rundir.RunDirError` before computing anything if the
+    directory holds another configuration's results. An interruption (Ctrl-C) leaves every
+    result written so far intact: each is written atomically.
+    """
     from joblib import Parallel, delayed
     from tqdm.auto import tqdm
 
-    todo = missing(spec, out_dir)
+    todo = missing(spec, out_dir, note, redo)
     if not todo:
         return 0
     fps = {m: fingerprint(spec, m) for m in spec.models}
@@ -209,14 +401,39 @@ def execute(spec: StudySpec, out_dir: Path) -> int:
 
 
 # --- tables ----------------------------------------------------------------------------------
+class DamagedResults(RuntimeError):
+    """Stored results that could not be read when the tables were built (``keys``: their
+    (model, run))."""
+
+    def __init__(self, keys: list[tuple[str, int]], paths: list[Path]):
+        super().__init__(f"{len(paths)} stored results cannot be read: "
+                         + ", ".join(str(p) for p in paths[:3]))
+        self.keys, self.paths = keys, paths
+
+
 def load_all(spec: StudySpec, out_dir: Path) -> dict[tuple[str, int], dict]:
-    out = {}
+    """Every stored result of the study, each checked against this configuration.
+
+    Raises :class:`~insim.experiments.rundir.RunDirError` if a result's fingerprint is
+    another configuration's, and :class:`DamagedResults` if some are missing, cannot be read
+    or are of another layout (:func:`run_study` recomputes those).
+    """
+    out_dir = Path(out_dir)
+    fps = {m: fingerprint(spec, m) for m in spec.models}
+    out, bad, bad_paths = {}, [], []
     for name in spec.models:
         for run in range(spec.seeds):
-            r = load_result(run_path(out_dir, name, run))
-            if r is None:
-                raise RuntimeError(f"missing result {run_path(out_dir, name, run)}")
+            p = run_path(out_dir, name, run)
+            r = load_result(p)
+            if r is not None and r["fingerprint"] != fps[name]:
+                raise _foreign_error(out_dir, p)
+            if r is None or r["version"] != RESULTS_VERSION:
+                bad.append((name, run))
+                bad_paths.append(p)
+                continue
             out[(name, run)] = r
+    if bad:
+        raise DamagedResults(bad, bad_paths)
     return out
 
 
@@ -226,12 +443,58 @@ def runs_table(results: dict, model_order) -> pd.DataFrame:
     df["model"] = pd.Categorical(df["model"], categories=list(model_order), ordered=True)
     df = df.sort_values(["model", "seed"]).reset_index(drop=True)
     df["model"] = df["model"].astype(str)
-    cols = RUN_COLUMNS + [c for c in EXTRA_COLUMNS if c in df] + \
-        [c for c in df.columns if c not in RUN_COLUMNS + EXTRA_COLUMNS]
-    return df[cols]
+    first = RUN_COLUMNS + [c for c in EXTRA_COLUMNS if c in df]
+    last = [c for c in STATUS_COLUMNS if c in df]
+    return df[first + [c for c in df.columns if c not in first + last] + last]
+
+
+def bootstrap_ci(x: np.ndarray, level: float = 0.95, resamples: int = BOOTSTRAP_RESAMPLES,
+                 seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """BCa bootstrap interval of the mean of ``x`` (finite, at least 2 values).
+
+    Efron's bias-corrected and accelerated percentile interval (see the module docstring):
+    ``resamples`` means of resamples drawn with ``numpy.random.default_rng(seed)``, the
+    bias correction ``z0`` from the fraction of them below the sample mean (ties count
+    half), the acceleration from the jackknife of the mean. Every bound is a quantile of
+    resampled means, hence within ``[min(x), max(x)]``. Deterministic for a given ``x``.
+    """
+    x = np.asarray(x, float)
+    n = len(x)
+    m = float(np.mean(x))
+    if np.all(x == x[0]):
+        return m, m
+    rng = np.random.default_rng(seed)
+    means = np.empty(resamples)
+    chunk = max(1, 2**20 // n)  # bounded memory at any number of runs
+    for s in range(0, resamples, chunk):
+        k = min(chunk, resamples - s)
+        means[s:s + k] = x[rng.integers(0, n, size=(k, n))].mean(axis=1)
+    below = (np.sum(means < m) + 0.5 * np.sum(means == m)) / resamples
+    z0 = stats.norm.ppf(np.clip(below, 0.5 / resamples, 1 - 0.5 / resamples))
+    jack = (n * m - x) / (n - 1)
+    d = jack.mean() - jack
+    ss = np.sum(d**2)
+    acc = np.sum(d**3) / (6.0 * ss**1.5) if ss > 0 else 0.0
+    z = stats.norm.ppf([(1 - level) / 2, (1 + level) / 2])
+    q = stats.norm.cdf(z0 + (z0 + z) / (1 - acc * (z0 + z)))
+    lo, hi = np.quantile(means, q)
+    return float(lo), float(hi)
 
 
 def _mean_ci(x: np.ndarray):
+    """Mean and BCa bootstrap 95 % interval of the finite values (for ``summary.csv``)."""
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return np.nan, np.nan, np.nan
+    m = float(np.mean(x))
+    if len(x) < 2:
+        return m, np.nan, np.nan
+    lo, hi = bootstrap_ci(x)
+    return m, lo, hi
+
+
+def _mean_t_ci(x: np.ndarray):
+    """Mean and Student-t 95 % interval of the finite values (paired differences)."""
     x = x[np.isfinite(x)]
     if len(x) == 0:
         return np.nan, np.nan, np.nan
@@ -246,34 +509,62 @@ def metric_columns(runs: pd.DataFrame) -> list[str]:
     return [c for c in runs.columns if c not in NON_METRICS]
 
 
-def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
+def run_status(runs: pd.DataFrame) -> pd.Series:
+    """Each run's status, ok | inconsistent | diverged (from ``diverged`` alone for tables
+    without a ``status`` column)."""
+    diverged = runs["diverged"].astype(bool)
+    if "status" not in runs:
+        return pd.Series(np.where(diverged, "diverged", "ok"), index=runs.index)
+    return runs["status"].where(~diverged, "diverged").astype(str)
+
+
+def _kept(runs: pd.DataFrame, exclude_inconsistent: bool) -> pd.Series:
+    status = run_status(runs)
+    return (status == "ok") | ((status == "inconsistent") & (not exclude_inconsistent))
+
+
+def summary_table(runs: pd.DataFrame, exclude_inconsistent: bool = False) -> pd.DataFrame:
+    """Per model: counts ``n_runs, n_diverged, n_inconsistent, n_ok``, then per metric the
+    mean and BCa bootstrap 95 % interval over the runs kept (never the diverged ones; the
+    inconsistent ones unless ``exclude_inconsistent``)."""
     out = []
+    status = run_status(runs)
+    kept = _kept(runs, exclude_inconsistent)
     for name, g in runs.groupby("model", sort=False):
-        ok = g[~g["diverged"].astype(bool)]
-        row = {"model": name, "n_runs": len(g), "n_diverged": int(g["diverged"].astype(bool).sum())}
+        st = status[g.index]
+        row = {"model": name, "n_runs": len(g), "n_diverged": int((st == "diverged").sum()),
+               "n_inconsistent": int((st == "inconsistent").sum()), "n_ok": int((st == "ok").sum())}
+        ok = g[kept[g.index]]
         for c in metric_columns(runs):
             row[f"{c}_mean"], row[f"{c}_ci95_lo"], row[f"{c}_ci95_hi"] = _mean_ci(ok[c].to_numpy(float))
         out.append(row)
     return pd.DataFrame(out)
 
 
-def compare_table(runs: pd.DataFrame, pairs) -> pd.DataFrame:
-    """Paired differences a - b per run: mean, t interval, paired t-test and Wilcoxon p."""
+def compare_table(runs: pd.DataFrame, pairs, exclude_inconsistent: bool = False) -> pd.DataFrame:
+    """Paired differences a - b per run: mean, Student-t interval, paired t-test and Wilcoxon
+    p, over the runs kept in both models (as in :func:`summary_table`). Differences can be
+    negative and are close to normal, so the t interval is the right one here."""
     out = []
+    kept = _kept(runs, exclude_inconsistent)
     for a, b in pairs:
         A = runs[runs.model == a].set_index("seed")
         B = runs[runs.model == b].set_index("seed")
+        kA = kept[runs.model == a].set_axis(A.index)
+        kB = kept[runs.model == b].set_axis(B.index)
         both = A.index.intersection(B.index)
-        ok = both[~(A.loc[both, "diverged"].astype(bool) | B.loc[both, "diverged"].astype(bool))]
+        ok = both[(kA.loc[both] & kB.loc[both]).to_numpy()]
         for c in metric_columns(runs):
             d = (A.loc[ok, c] - B.loc[ok, c]).to_numpy(float)
             d = d[np.isfinite(d)]
-            mean, lo, hi = _mean_ci(d)
+            mean, lo, hi = _mean_t_ci(d)
             p = p_w = np.nan
             if len(d) >= 2 and np.any(d != 0):
                 p = float(stats.ttest_1samp(d, 0.0).pvalue)
                 p_w = float(stats.wilcoxon(d).pvalue) if len(d) >= 6 else np.nan
-            base = float(np.nanmean(B.loc[ok, c])) if len(ok) else np.nan
+            with warnings.catch_warnings():  # a metric without finite values (no truth)
+                warnings.simplefilter("ignore", RuntimeWarning)
+                base = float(np.nanmean(B.loc[ok, c])) if len(ok) else np.nan
             out.append({"model_a": a, "model_b": b, "metric": c, "mean_diff": mean,
                         "ci95_lo": lo, "ci95_hi": hi, "p_value": p, "n_pairs": len(d),
                         "rel_diff": mean / base if base else np.nan, "p_wilcoxon": p_w})
@@ -281,23 +572,33 @@ def compare_table(runs: pd.DataFrame, pairs) -> pd.DataFrame:
                                       "ci95_hi", "p_value", "n_pairs", "rel_diff", "p_wilcoxon"])
 
 
+def _kept_result(row: dict, exclude_inconsistent: bool) -> bool:
+    status = "diverged" if row["diverged"] else row.get("status", "ok")
+    return status == "ok" or (status == "inconsistent" and not exclude_inconsistent)
+
+
 def nees_table(results: dict, spec: StudySpec) -> pd.DataFrame:
     frames = []
     for name in spec.models:
         ok = [results[(name, r)] for r in range(spec.seeds)
-              if not results[(name, r)]["row"]["diverged"]]
+              if _kept_result(results[(name, r)]["row"], spec.exclude_inconsistent)]
         if not ok:
             continue
         t = ok[0]["series"]["t_s"]
         ne = np.array([r["series"]["nees_nav"] for r in ok])
         n = len(ok)
-        lo, hi = metrics.chi2_band(n, 9)
-        df = pd.DataFrame({"model": name, "t_s": t, "anees_nav": np.nanmean(ne, axis=0),
+        lo, hi = metrics.chi2_band(n, N_NAV)
+        with warnings.catch_warnings():  # an epoch without any NEES (no truth) is NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            anees = np.nanmean(ne, axis=0)
+        df = pd.DataFrame({"model": name, "t_s": t, "anees_nav": anees,
                            "lo95": lo, "hi95": hi, "n_runs": n})
         nis = np.array([r["series"]["nis"] for r in ok])
         if nis.shape[1] == len(t):
             nlo, nhi = metrics.chi2_band(n, 3)
-            df["anis"] = np.nanmean(nis, axis=0)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                df["anis"] = np.nanmean(nis, axis=0)
             df["nis_lo95"], df["nis_hi95"] = nlo, nhi
         frames.append(df)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(
@@ -305,25 +606,71 @@ def nees_table(results: dict, spec: StudySpec) -> pd.DataFrame:
 
 
 def tables(spec: StudySpec, out_dir: Path) -> dict[str, pd.DataFrame]:
-    """Build and write runs, summary, compare and nees tables from the stored results."""
+    """Build and write runs, summary, compare and nees tables from the stored results.
+
+    Every stored result is checked against this configuration first (:func:`load_all`).
+    """
     out_dir = Path(out_dir)
     results = load_all(spec, out_dir)
     runs = runs_table(results, spec.models)
-    t = {"runs": runs, "summary": summary_table(runs), "compare": compare_table(runs, spec.compare),
-         "nees": nees_table(results, spec)}
+    ex = spec.exclude_inconsistent
+    t = {"runs": runs, "summary": summary_table(runs, ex),
+         "compare": compare_table(runs, spec.compare, ex), "nees": nees_table(results, spec)}
     for name, df in t.items():
         write_csv(df, out_dir / f"{name}.csv")
     t["results"] = results
     return t
 
 
-def run_study(spec: StudySpec, out_dir: Path, figures: bool | None = None) -> dict:
-    """Execute what is missing, write the tables and (optionally) the figures."""
-    out_dir = Path(out_dir)
-    execute(spec, out_dir)
-    t = tables(spec, out_dir)
-    if spec.figures if figures is None else figures:
-        from . import plots
+def run_study(spec: StudySpec, out_dir: Path, note: Note | None = _stderr_note) -> dict:
+    """Execute what is missing and write the tables; returns them (see :func:`tables`).
 
-        plots.study_figures(spec, t, out_dir / "figures")
-    return t
+    Holds the run directory's lock throughout (:class:`~insim.experiments.rundir.RunDirLock`,
+    re-entrant: the ``insim`` command already holds it). A stored result found unreadable
+    only when the tables are built is recomputed, with a note. Figures are the caller's:
+    ``insim.experiments.plots.study_figures(spec, tables, out_dir / "figures")`` draws them
+    from the stored results alone.
+    """
+    out_dir = Path(out_dir)
+    check_results(spec, out_dir)  # refuse before writing anything, the lock file included
+    with RunDirLock(out_dir):
+        execute(spec, out_dir, note)  # checks again, now under the lock
+        try:
+            return tables(spec, out_dir)
+        except DamagedResults as e:
+            if note is not None:
+                _note_files(note, e.paths, "cannot be read", "cannot be read")
+            execute(spec, out_dir, note, redo=e.keys)
+            return tables(spec, out_dir)
+
+
+# --- the run directory around a study -------------------------------------------------------
+def _draws_figures(spec) -> bool:
+    return bool(spec.figures) and spec.kind != "export"
+
+
+def _check(out_dir: Path, spec) -> None:
+    if spec.kind != "export":
+        check_results(spec, out_dir)
+
+
+def claim_run_dir(argv: list[str], spec) -> None:
+    """Before Hydra writes anything: check, lock (until the process ends) and check the
+    stored results of the run directory named on the command line, if any."""
+    out_dir = rundir.run_dir_from_argv(argv)
+    if out_dir is None:
+        return
+    rundir.check_run_dir(out_dir, _draws_figures(spec))
+    _check(out_dir, spec)  # refuse before writing anything, the lock file included
+    rundir.RunDirLock(out_dir).acquire()
+    _check(out_dir, spec)  # again under the lock: nobody else writes from now on
+
+
+@contextlib.contextmanager
+def guard_run_dir(out_dir: Path, spec) -> Iterator[None]:
+    """Around a task: check the run directory, hold its lock, refuse foreign results."""
+    rundir.check_run_dir(out_dir, _draws_figures(spec))
+    _check(out_dir, spec)
+    with rundir.RunDirLock(out_dir):
+        _check(out_dir, spec)
+        yield

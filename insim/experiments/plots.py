@@ -1,8 +1,10 @@
 """Figures: matplotlib's object API only (no pyplot state leaks between figures).
 
 Every function returns a :class:`matplotlib.figure.Figure`; :func:`save` writes PNG and PDF.
-:func:`study_figures` draws the standard set of a Monte Carlo study from its stored results.
-Units on every axis; one colour per model throughout.
+:func:`study_figures` draws the standard set of a Monte Carlo study from its stored results
+and tables alone: the figures draw what they are handed and never rebuild a truth or re-read
+a log (the flight figure uses the track that run 0's results carry). Units on every axis;
+one colour per model throughout.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..base import earth, units
+from ..navigation.error_state import POS, VEL
 
 MODEL_COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
 STYLE = {"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}
@@ -138,7 +141,7 @@ def model_figures(results: dict, run: int, models, out_dir: Path, per_model: boo
         tag = group[0] if per_model else "models"
         t = next(iter(res.values()))["t_s"]
         tg = next(iter(res.values()))["gnss_t_s"]
-        specs = []
+        specs: list[tuple] = []
         if len(tg):
             specs += [
                 ("innovations", tg, {m: s["innovation"] for m, s in res.items()}, "[m]",
@@ -148,16 +151,16 @@ def model_figures(results: dict, run: int, models, out_dir: Path, per_model: boo
                  "Post-update measurement residuals", None, None, 1.0),
             ]
         specs += [
-            ("position_error", t, {m: s["nav_err"][:, 0:3] for m, s in res.items()}, "[m]",
-             "Position error against truth with +-1 sigma", {m: s["sigma"][:, 0:3] for m, s in res.items()},
+            ("position_error", t, {m: s["nav_err"][:, POS] for m, s in res.items()}, "[m]",
+             "Position error against truth with +-1 sigma", {m: s["sigma"][:, POS] for m, s in res.items()},
              None, 1.0),
-            ("velocity_error", t, {m: s["nav_err"][:, 3:6] for m, s in res.items()}, "[m/s]",
-             "Velocity error against truth with +-1 sigma", {m: s["sigma"][:, 3:6] for m, s in res.items()},
+            ("velocity_error", t, {m: s["nav_err"][:, VEL] for m, s in res.items()}, "[m/s]",
+             "Velocity error against truth with +-1 sigma", {m: s["sigma"][:, VEL] for m, s in res.items()},
              None, 1.0),
             ("attitude_error", t, {m: s["rph_err"] for m, s in res.items()}, "[deg]",
              "Attitude error against truth with +-1 sigma", {m: s["rph_sigma"] for m, s in res.items()},
              None, 1 / units.DEG),
-            ("position_sigma", t, {m: s["sigma"][:, 0:3] for m, s in res.items()}, "[m]",
+            ("position_sigma", t, {m: s["sigma"][:, POS] for m, s in res.items()}, "[m]",
              "Filter standard deviation of position", None, None, 1.0),
             ("attitude_sigma", t, {m: s["rph_sigma"] for m, s in res.items()}, "[deg]",
              "Filter standard deviation of attitude", None, None, 1 / units.DEG),
@@ -181,33 +184,29 @@ def model_figures(results: dict, run: int, models, out_dir: Path, per_model: boo
     return written
 
 
-def _track(spec):
-    """(time from start s, lla) of the flown track at about 1 Hz: the truth of a simulation,
-    or a replayed log's reference (its GNSS positions if it has none)."""
-    if spec.replay is not None:
-        from ..simulation.replay import replay_scenario
-
-        sc = replay_scenario(spec.replay)
-        if sc.reference.truth is None:
-            g = sc.measurements.gnss
-            return g.time - sc.time[0], g.lla
-        truth = sc.reference.truth
-    else:
-        from ..simulation.scenario import truth_for
-
-        _, truth = truth_for(spec.scenario)
-    step = max(1, int(round(1.0 / np.median(np.diff(truth.time[:100])))))
-    return truth.time[::step] - truth.time[0], truth.lla[::step]
+def stored_track(results: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    """The flown track ``(t_s (k,) s, lla (k, 3) rad/rad/m)`` a study's stored results carry
+    (:func:`insim.experiments.montecarlo.run_task` keeps it with run 0), or None."""
+    for key in sorted(results, key=lambda k: k[1]):
+        series = results[key]["series"]
+        if "track_lla" in series:
+            return series["track_t_s"], series["track_lla"]
+    return None
 
 
 def study_figures(spec, tables: dict, out_dir: Path) -> list[Path]:
-    """The standard figures of a study into ``out_dir``."""
+    """The standard figures of a study into ``out_dir``, from its tables and stored results
+    (``tables["results"]``, as :func:`insim.experiments.montecarlo.tables` returns them).
+
+    Nothing is recomputed: results stored without a track (by an older version) give no
+    flight figure, and runs stored without figure series give no per-epoch figures.
+    """
     out_dir = Path(out_dir)
     written = []
-    t, lla = _track(spec)
-    fig = trajectory_figure(t, lla)
-    save(fig, out_dir / "trajectory")
-    written.append(out_dir / "trajectory.png")
+    track = stored_track(tables["results"])
+    if track is not None:
+        save(trajectory_figure(*track), out_dir / "trajectory")
+        written.append(out_dir / "trajectory.png")
     if len(tables["nees"]):
         save(nees_figure(tables["nees"]), out_dir / "nees")
         written.append(out_dir / "nees.png")

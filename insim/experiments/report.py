@@ -78,12 +78,50 @@ def compare_lines(compare: pd.DataFrame, metrics=("pos_rms_m", "heading_rms_deg"
     return out
 
 
+def status_lines(runs: pd.DataFrame, summary: pd.DataFrame, excluded: bool = False,
+                 max_listed: int = 3) -> list[str]:
+    """The console's account of the runs' verdicts: counts per model, then a loud warning
+    for inconsistent runs kept in the means (which tests failed, and the worst case) and one
+    line per diverged run (which test tripped, when), at most ``max_listed`` per model.
+    ``excluded``: the means leave the inconsistent runs out (``exclude_inconsistent``)."""
+    counts = ", ".join(f"{r.model} {r.n_ok}/{r.n_inconsistent}/{r.n_diverged}"
+                       for r in summary.itertuples())
+    lines = [f"runs ok/inconsistent/diverged: {counts} (of {int(summary.n_runs.max())} each)"]
+    if "status" not in runs:
+        return lines
+    reason = runs["reason"].fillna("").astype(str)
+    bad = runs[runs["status"] == "inconsistent"]
+    if len(bad):
+        kept = "left out of" if excluded else "KEPT in"
+        lines.append(f"WARNING: {len(bad)} of {len(runs)} runs are INCONSISTENT (a chi-square "
+                     f"test of their NIS or NEES failed) and are {kept} the means and "
+                     "intervals below:")
+        for model, g in bad.groupby("model", sort=False):
+            n = int((runs.model == model).sum())
+            r = reason[g.index]
+            n_nis = int(r.str.contains("NIS:").sum())
+            n_nees = int(r.str.contains("NEES:").sum())
+            worst = g.loc[g["nis"].idxmax()] if g["nis"].notna().any() else g.iloc[0]
+            lines.append(f"  {model}: {len(g)}/{n} runs inconsistent (NIS test failed in "
+                         f"{n_nis}, NEES test in {n_nees}); e.g. run {int(worst.seed)}: "
+                         f"{reason[worst.name]}")
+        lines.append("  (runs.csv: columns status, reason)")
+    div = runs[runs["status"] == "diverged"]
+    for model, g in div.groupby("model", sort=False):
+        for row in g.head(max_listed).itertuples():
+            lines.append(f"diverged: {model} run {int(row.seed)}: {reason[row.Index]} "
+                         "(left out of the means)")
+        if len(g) > max_listed:
+            lines.append(f"diverged: {model}: {len(g) - max_listed} more (runs.csv)")
+    return lines
+
+
 def console_summary(spec, tables: dict, out_dir: Path) -> str:
     acc = accuracy_table(tables["summary"])
     s = tables["summary"]
     lines = [f"insim {spec.name}: {spec.seeds} runs x {len(spec.models)} models -> {out_dir}",
-             "diverged: " + ", ".join(f"{r.model} {r.n_diverged}/{r.n_runs}" for r in s.itertuples()),
-             "", markdown(acc)]
+             *status_lines(tables["runs"], s, getattr(spec, "exclude_inconsistent", False)),
+             "", "mean over runs [95 % BCa bootstrap interval]:", markdown(acc)]
     if len(tables["compare"]):
         lines += ["", "paired differences (a - b), 95 % CI:"] + compare_lines(tables["compare"])
     nees = tables["nees"]

@@ -37,16 +37,21 @@ class StudySpec:
     replay: Any = None        # insim.datasets.ReplaySpec for kind == replay
     export: dict | None = None  # export options for kind == export
     imu_datasheet: dict | None = None
+    exclude_inconsistent: bool = False  # leave inconsistent runs out of the means (see montecarlo)
 
 
 def fingerprint(spec: StudySpec, model: str) -> str:
     """A short hash of everything that determines one model's per-run results: the scenario
     (trajectory, IMU, GNSS, initial errors, base seed), the filter tuning and that model's
-    blocks; not seeds, n_jobs, backend, figures or the other models. A resumed run reuses a
-    stored result only when its fingerprint matches."""
+    blocks; not seeds, n_jobs, backend, figures, which runs the means keep
+    (``metrics.exclude_inconsistent``) or the other models. A resumed run reuses a stored
+    result only when its fingerprint matches; a run directory holding results of another
+    fingerprint is refused (:func:`insim.experiments.montecarlo.check_results`)."""
     cfg = {k: v for k, v in spec.config.items()
            if k not in ("seeds", "n_jobs", "backend", "dask_address", "figures", "progress",
                         "figure_runs", "compare", "name", "models", "model")}
+    if isinstance(cfg.get("metrics"), dict) and "exclude_inconsistent" in cfg["metrics"]:
+        cfg["metrics"] = {k: v for k, v in cfg["metrics"].items() if k != "exclude_inconsistent"}
     cfg["model"] = spec.config["model"][model]
     blob = json.dumps(cfg, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -17,8 +17,15 @@ reference   ``week, time_s, lat_deg, lon_deg, height_m, vel_n_mps, vel_e_mps, ve
 =========== =====================================================================================
 
 Reading is fast (pandas' C parser) and strict: a malformed line, a wrong number of fields, a
-time that does not increase, a gap in IMU time (an interval over 1.5 times the median) or an
-unknown CSV column stops with a :class:`DataError` naming the file and line.
+time that does not increase, a gap in IMU time (an interval over 1.5 times the median), an
+unknown CSV column, a file that is not text (binary data), a directory, an unreadable or
+empty file, or a last line that was cut short (see :func:`read_table`) stops with a
+:class:`DataError` naming the file and line.
+
+The reference table is the one reference-trajectory format of insim: a replay's
+``data.reference``, an export's ``reference`` file and the input of ``trajectory=file``
+(:class:`insim.simulation.trajectory.FileTrajectory`) are all read by :func:`read_reference`
+and written by :func:`write_reference`.
 """
 
 from __future__ import annotations
@@ -42,14 +49,63 @@ class DataError(ValueError):
     """A problem with a data file; the message names the file and, where known, the line."""
 
 
+SECONDS_PER_WEEK = 604800.0
+
+HEIGHT_RANGE_M = (-1000.0, 30000.0)
+"""Heights (above the ellipsoid) a flight may have, m: within the atmosphere, from below the
+Dead Sea shore (geoid undulation included) to above any survey aircraft; the normal-gravity
+model holds there. The one definition, shared by the log readers, file trajectories, the
+survey flight and replays."""
+
+
+def check_positions(path, lat_deg, lon_deg, height_m, first_line: int = 1) -> None:
+    """Raise :class:`DataError` naming the file and line of the first record whose position is
+    not physical: latitude outside [-90, 90] deg, longitude outside [-180, 360] deg, height
+    outside :data:`HEIGHT_RANGE_M`. Record k is on line ``first_line + k``."""
+    lo, hi = HEIGHT_RANGE_M
+    for name, values, a, b, unit in (("latitude", lat_deg, -90.0, 90.0, "deg"),
+                                     ("longitude", lon_deg, -180.0, 360.0, "deg"),
+                                     ("height", height_m, lo, hi, "m")):
+        bad = np.flatnonzero((values < a) | (values > b))
+        if bad.size:
+            k = int(bad[0])
+            raise DataError(f"{path}:{first_line + k}: {name} {values[k]:g} {unit} (must lie in "
+                            f"[{a:g}, {b:g}] {unit})")
+
+
 def _is_csv(path: Path) -> bool:
     return path.suffix.lower() == ".csv"
 
 
+def _columns(table: str, first: str, last: str) -> slice:
+    """The column slice of a table from column ``first`` to column ``last`` (inclusive)."""
+    names = TABLES[table]
+    return slice(names.index(first), names.index(last) + 1)
+
+
+# named column slices of the tables (file units: deg, m, m/s)
+IMU_DTHETA = _columns("imu", "dtheta_x_rad", "dtheta_z_rad")
+IMU_DV = _columns("imu", "dv_x_mps", "dv_z_mps")
+GNSS_LAT_LON = _columns("gnss", "lat_deg", "lon_deg")
+GNSS_SD = _columns("gnss", "sd_n_m", "sd_d_m")
+REF_LAT_LON = _columns("reference", "lat_deg", "lon_deg")
+REF_VEL = _columns("reference", "vel_n_mps", "vel_d_mps")
+REF_RPH = _columns("reference", "roll_deg", "heading_deg")
+
+
+def record_line(path, k: int) -> int:
+    """Line number (1-based) of record ``k`` (0-based) of a table file (a CSV has a header)."""
+    return int(k) + 1 + int(_is_csv(Path(path)))
+
+
 def _first_bad_line(path: Path, n_cols: int, sep, skip: int) -> str:
     """Slow scan for the first malformed line (only after the fast parser has failed)."""
-    with path.open() as f:
-        for lineno, line in enumerate(f, start=1):
+    with path.open("rb") as f:
+        for lineno, raw in enumerate(f, start=1):
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                return f"{path}:{lineno}: not text (binary data)"
             if lineno <= skip:
                 continue
             parts = line.strip().split(sep) if sep else line.split()
@@ -64,20 +120,79 @@ def _first_bad_line(path: Path, n_cols: int, sep, skip: int) -> str:
     return f"{path}: could not be parsed"
 
 
+TEXT_PROBE_BYTES = 65536
+"""How much of a file :func:`check_text_file` reads to tell text from binary data."""
+
+
+def check_text_file(path, what: str) -> Path:
+    """Check that ``path`` is a readable, non-empty text file; its :class:`Path`.
+
+    Raises :class:`DataError` naming the file when it does not exist, is a directory, cannot
+    be read, is empty, or holds binary data (a NUL byte or bytes that are not UTF-8 in its
+    first :data:`TEXT_PROBE_BYTES` bytes). ``what`` names the file's role in messages
+    (``"no such imu file"``).
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise DataError(f"{path}: is a directory, not a file")
+    if not path.is_file():
+        raise DataError(f"{path}: no such {what} file")
+    try:
+        with path.open("rb") as f:
+            head = f.read(TEXT_PROBE_BYTES)
+    except OSError as e:
+        raise DataError(f"{path}: cannot be read ({e.strerror})") from None
+    if not head:
+        raise DataError(f"{path}: is empty")
+    nul = head.find(b"\0")
+    if nul >= 0:
+        raise DataError(f"{path}: not a text file (binary data at byte {nul})")
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as e:
+        # a multi-byte character cut by the end of the probe is not binary data
+        if len(head) < TEXT_PROBE_BYTES or e.start < len(head) - 3:
+            raise DataError(f"{path}: not a text file (binary data at byte {e.start})") from None
+    return path
+
+
+def _check_last_line(path: Path, sep, n_records: int, skip: int) -> None:
+    """A last line without a line end is complete only if no field is shorter than the same
+    field of the line before (signs aside): a number cut short still parses (``1.25e-05`` cut to
+    ``1.25e-0`` reads 100 times too large), so a file that ends mid-line is taken as truncated
+    unless its last line is as wide as the one before. (Files insim and most tools write end
+    with a newline.)"""
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        f.seek(max(0, size - 4096))
+        tail = f.read()
+    if tail.endswith(b"\n") or n_records < 2:
+        return
+    lines = tail.decode("utf-8", errors="replace").replace("\r", "").split("\n")
+    if len(lines) < 2:
+        return
+    last, before = (line.strip().split(sep) if sep else line.split() for line in lines[-1:-3:-1])
+    for i, (a, b) in enumerate(zip(last, before, strict=False)):
+        if len(a.strip().lstrip("+-")) < len(b.strip().lstrip("+-")):
+            raise DataError(f"{path}:{n_records + skip}: the last line has no line end and field {i + 1} "
+                            f"({a.strip()!r}) is shorter than on the line before ({b.strip()!r}): the "
+                            "file looks truncated (if it is complete, end it with a newline)")
+
+
 def read_table(path, table: str) -> np.ndarray:
     """Read one table (``imu``, ``gnss`` or ``reference``) as a float array (n, k).
 
     The format follows the name: ``.csv`` is CSV with a header, anything else the KF-GINS
-    whitespace text format.
+    whitespace text format. The file must be text (:func:`check_text_file`); a last line
+    without a line end must be as wide as the line before (:func:`_check_last_line`: a cut
+    number still parses).
     """
-    path = Path(path)
     columns = TABLES[table]
-    if not path.is_file():
-        raise DataError(f"{path}: no such {table} file")
+    path = check_text_file(path, table)
     csv = _is_csv(path)
     skip = 0
     if csv:
-        with path.open() as f:
+        with path.open(encoding="utf-8", errors="replace") as f:
             header = [h.strip() for h in f.readline().strip().split(",")]
         unknown = [h for h in header if h not in columns]
         if unknown:
@@ -91,7 +206,7 @@ def read_table(path, table: str) -> np.ndarray:
         df = pd.read_csv(path, sep="," if csv else r"\s+", header=None, skiprows=skip,
                          dtype=np.float64, engine="c", skip_blank_lines=False,
                          names=header if csv else None)
-    except (ValueError, pd.errors.ParserError):
+    except (ValueError, pd.errors.ParserError):  # UnicodeDecodeError and EmptyDataError too
         raise DataError(_first_bad_line(path, len(columns), "," if csv else None, skip)) from None
     if csv:
         df = df[list(columns)]
@@ -100,9 +215,10 @@ def read_table(path, table: str) -> np.ndarray:
         raise DataError(_first_bad_line(path, len(columns), "," if csv else None, skip))
     if len(data) < 2:
         raise DataError(f"{path}: needs at least two records, has {len(data)}")
+    _check_last_line(path, "," if csv else None, len(data), skip)
     t = data[:, columns.index("time_s")]
     if table == "reference":
-        t = t + data[:, 0] * 604800.0  # GPS week
+        t = t + data[:, columns.index("week")] * SECONDS_PER_WEEK  # GPS week
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0)
     if bad.size:
@@ -133,6 +249,59 @@ def write_table(path, table: str, data: np.ndarray) -> None:
 
 
 @dataclass
+class ReferenceTrajectory:
+    """A reference trajectory (the ``reference`` table) in SI units.
+
+    Attributes
+    ----------
+    time : (n,) s: ``time_s`` of the file, continued across GPS week changes (so it equals
+        ``time_s`` when the file stays in one week).
+    lla : (n, 3) latitude, longitude in rad, height in m.
+    vel_n : (n, 3) NED velocity in m/s.
+    rph : (n, 3) roll, pitch, heading in rad (as written, not unwrapped).
+    """
+
+    time: np.ndarray
+    lla: np.ndarray
+    vel_n: np.ndarray
+    rph: np.ndarray
+
+
+def read_reference(path) -> ReferenceTrajectory:
+    """Read a reference-trajectory file (KF-GINS text, or CSV with named columns).
+
+    The checks of :func:`read_table` apply, and the positions must be physical
+    (:func:`check_positions`); errors name the file and line.
+    """
+    r = read_table(path, "reference")
+    check_positions(path, r[:, REF_LAT_LON][:, 0], r[:, REF_LAT_LON][:, 1],
+                    r[:, REFERENCE_COLUMNS.index("height_m")], record_line(path, 0))
+    week = r[:, REFERENCE_COLUMNS.index("week")]
+    time = r[:, REFERENCE_COLUMNS.index("time_s")] + (week - week[0]) * SECONDS_PER_WEEK
+    lla = np.column_stack([np.radians(r[:, REF_LAT_LON]), r[:, REFERENCE_COLUMNS.index("height_m")]])
+    return ReferenceTrajectory(time, lla, r[:, REF_VEL], np.radians(r[:, REF_RPH]))
+
+
+def write_reference(path, time, lla, vel_n, rph, week: int = 0) -> None:
+    """Write a reference-trajectory file that :func:`read_reference` reads back.
+
+    Parameters
+    ----------
+    path : file name; ``.csv`` writes CSV with a header, anything else KF-GINS text.
+    time : (n,) s, written as ``time_s`` (seconds of GPS week ``week``).
+    lla : (n, 3) rad, rad, m.
+    vel_n : (n, 3) m/s.
+    rph : (n, 3) roll, pitch, heading in rad.
+    week : GPS week written in the ``week`` column.
+    """
+    time = np.asarray(time, float)
+    lla = np.asarray(lla, float)
+    write_table(path, "reference",
+                np.column_stack([np.full(len(time), week), time, np.degrees(lla[:, :2]), lla[:, 2],
+                                 np.asarray(vel_n, float), np.degrees(np.asarray(rph, float))]))
+
+
+@dataclass
 class Log:
     """A recorded data set in SI units.
 
@@ -155,13 +324,15 @@ class Log:
 
 def read_log(imu_path, gnss_path, reference_path=None, start_s=None, end_s=None,
              rate_hz: float | None = None) -> Log:
-    """Read the three files, cut to [start_s, end_s] and check them against each other."""
+    """Read the three files, cut to [start_s, end_s] and check them against each other (and
+    the GNSS positions and sds: physical, :func:`check_positions`)."""
     imu = read_table(imu_path, "imu")
-    dt = np.diff(imu[:, 0])
+    imu_t = imu[:, IMU_COLUMNS.index("time_s")]
+    dt = np.diff(imu_t)
     med = float(np.median(dt))
     if rate_hz is not None and abs(1.0 / med - rate_hz) > 0.01 * rate_hz:
         raise DataError(f"{imu_path}: sampled at {1 / med:.3f} Hz but `imu.rate_hz` is {rate_hz}")
-    t = np.concatenate([[imu[0, 0] - med], imu[:, 0]])
+    t = np.concatenate([[imu_t[0] - med], imu_t])
     lo = -np.inf if start_s is None else start_s
     hi = np.inf if end_s is None else end_s
     keep = (t[1:] > lo) & (t[1:] <= hi)
@@ -171,34 +342,109 @@ def read_log(imu_path, gnss_path, reference_path=None, start_s=None, end_s=None,
     last = first + int(keep.sum())
     imu_time = t[first:last + 1]
     g = read_table(gnss_path, "gnss")
-    gk = (g[:, 0] > imu_time[0]) & (g[:, 0] <= imu_time[-1])
-    log = Log(imu_time, imu[first:last, 1:4], imu[first:last, 4:7], g[gk, 0],
-              np.column_stack([np.radians(g[gk, 1:3]), g[gk, 3]]), g[gk, 4:7])
+    g_t = g[:, GNSS_COLUMNS.index("time_s")]
+    gk = (g_t > imu_time[0]) & (g_t <= imu_time[-1])
+    g_height = g[gk, GNSS_COLUMNS.index("height_m")]
+    log = Log(imu_time, imu[first:last, IMU_DTHETA], imu[first:last, IMU_DV], g_t[gk],
+              np.column_stack([np.radians(g[gk, GNSS_LAT_LON]), g_height]), g[gk, GNSS_SD])
     if np.any(log.gnss_sd <= 0):
-        k = int(np.flatnonzero(np.any(g[:, 4:7] <= 0, axis=1))[0])
-        line = k + 1 + _is_csv(Path(gnss_path))
-        raise DataError(f"{gnss_path}:{line}: standard deviations must be positive")
+        k = int(np.flatnonzero(np.any(g[:, GNSS_SD] <= 0, axis=1))[0])
+        raise DataError(f"{gnss_path}:{record_line(gnss_path, k)}: standard deviations must be positive")
+    check_positions(gnss_path, g[:, GNSS_LAT_LON][:, 0], g[:, GNSS_LAT_LON][:, 1],
+                    g[:, GNSS_COLUMNS.index("height_m")], record_line(gnss_path, 0))
     if reference_path is not None:
-        r = read_table(reference_path, "reference")
-        log.ref_time = r[:, 1]
-        log.ref_lla = np.column_stack([np.radians(r[:, 2:4]), r[:, 4]])
-        log.ref_vel_n = r[:, 5:8]
-        log.ref_rph = np.radians(r[:, 8:11])
+        ref = read_reference(reference_path)
+        log.ref_time, log.ref_lla, log.ref_vel_n, log.ref_rph = ref.time, ref.lla, ref.vel_n, ref.rph
         if log.ref_time[0] > imu_time[0] + 1e-6 or log.ref_time[-1] < imu_time[-1] - 1e-6:
             raise DataError(f"{reference_path}: does not cover the IMU span "
                             f"[{imu_time[0]:.3f}, {imu_time[-1]:.3f}] s")
     return log
 
 
+INIT_KEYS = ("lat_deg", "lon_deg", "height_m", "vel_n_mps", "vel_e_mps", "vel_d_mps", "roll_deg",
+             "pitch_deg", "heading_deg")
+"""The initial state of a replay (``data.init``, and ``init`` of a scenario.yaml), in order."""
+
+SCENARIO_KEYS = ("imu_rate_hz", "lever_arm_m", "true_lever_arm_m", "init", "imu", "files", "seed", "run")
+"""The keys of a scenario.yaml (:func:`read_scenario_yaml`); ``files``, ``imu_rate_hz`` and
+``lever_arm_m`` are required."""
+
+SCENARIO_FILES = ("imu", "gnss", "reference")
+
+
+def _number(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
+
+
+def _check_scenario(meta) -> None:
+    """The structure and types of a scenario.yaml's content; ValueError "`key` must ..."."""
+    if not isinstance(meta, dict):
+        raise ValueError(f"must be a mapping of {', '.join(SCENARIO_KEYS)} (the scenario.yaml an insim "
+                         f"export writes), got {'nothing' if meta is None else type(meta).__name__}")
+    unknown = [k for k in meta if k not in SCENARIO_KEYS]
+    if unknown:
+        raise ValueError(f"`{unknown[0]}` is not a scenario key; one of {', '.join(SCENARIO_KEYS)}")
+    missing = [k for k in ("files", "imu_rate_hz", "lever_arm_m") if k not in meta]
+    if missing:
+        raise ValueError(f"`{missing[0]}` is missing")
+    files = meta["files"]
+    if not isinstance(files, dict) or not all(isinstance(v, str) and v for v in files.values()):
+        raise ValueError(f"`files` must map {', '.join(SCENARIO_FILES)} to file names, got {files!r}")
+    unknown = [k for k in files if k not in SCENARIO_FILES]
+    if unknown:
+        raise ValueError(f"`files.{unknown[0]}` is not a file of a scenario; one of "
+                         f"{', '.join(SCENARIO_FILES)}")
+    if not _number(meta["imu_rate_hz"]) or meta["imu_rate_hz"] <= 0:
+        raise ValueError(f"`imu_rate_hz` must be a positive number, got {meta['imu_rate_hz']!r}")
+    for k in ("lever_arm_m", "true_lever_arm_m"):
+        v = meta.get(k, [0.0, 0.0, 0.0])
+        if not isinstance(v, list) or len(v) != 3 or not all(_number(x) for x in v):
+            raise ValueError(f"`{k}` must be three finite numbers, got {v!r}")
+    init = meta.get("init")
+    if init is not None:
+        if not isinstance(init, dict):
+            raise ValueError(f"`init` must be a mapping of {', '.join(INIT_KEYS)}, got {init!r}")
+        for k in list(init) + [k for k in INIT_KEYS if k not in init]:
+            if k not in INIT_KEYS:
+                raise ValueError(f"`init.{k}` is not a key of the initial state; one of "
+                                 f"{', '.join(INIT_KEYS)}")
+            if k not in init or not _number(init[k]):
+                raise ValueError(f"`init.{k}` must be a finite number, got {init.get(k)!r}")
+    if not isinstance(meta.get("imu", {}), dict):
+        raise ValueError(f"`imu` must be a mapping (the IMU datasheet), got {meta['imu']!r}")
+    for k in ("seed", "run"):
+        v = meta.get(k, 0)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise ValueError(f"`{k}` must be a non-negative integer, got {v!r}")
+
+
 def read_scenario_yaml(path) -> dict:
-    """The metadata written by :func:`export_scenario` (paths resolved beside it)."""
+    """The metadata written by :func:`insim.simulation.replay.export_scenario` (paths resolved
+    beside it).
+
+    Strict like the tables: a file that is not text, is not YAML, is empty or not a mapping, has
+    an unknown key, misses ``files``, ``imu_rate_hz`` or ``lever_arm_m``, or holds a value of
+    the wrong type (a boolean where a number belongs, a non-finite number) raises
+    :class:`DataError` naming the file (and the key: ``"scenario.yaml: `imu_rate_hz` must be a
+    positive number, got True"``).
+    """
     import yaml
 
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: no such scenario file")
-    meta = yaml.safe_load(path.read_text())
-    for k, v in meta.get("files", {}).items():
+    path = check_text_file(path, "scenario")
+    try:
+        meta = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise DataError(f"{path}{where}: not valid YAML ({problem})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise DataError(f"{path}: cannot be read ({e})") from None
+    try:
+        _check_scenario(meta)
+    except ValueError as e:
+        raise DataError(f"{path}: {e}") from None
+    for k, v in meta["files"].items():
         meta["files"][k] = str(path.parent / v)
     return meta
 

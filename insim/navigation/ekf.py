@@ -1,22 +1,30 @@
 """The loosely-coupled closed-loop error-state EKF run loop.
 
 Every IMU sample is compensated with the current sensor-error estimates and mechanized
-(:mod:`insim.strapdown`); the sensor-coupling integrals of F are accumulated sample by
-sample and the covariance is propagated every ``cov_every`` samples and before each update
-(:mod:`insim.error_state`, :mod:`insim.kalman`). A GNSS epoch inside an IMU interval splits
-it (the increments are shared in proportion). At each epoch the antenna position is
-predicted with the estimated lever arm and the update is done in Joseph form::
+(:mod:`insim.navigation.strapdown`); the sensor-coupling integrals of F are accumulated
+sample by sample and the covariance is propagated every ``cov_every`` samples and before each
+update (:mod:`insim.navigation.error_state`, :mod:`insim.navigation.kalman`). A GNSS epoch
+inside an IMU interval splits it (the increments are shared in proportion). At each epoch
+the measurement model (:func:`insim.navigation.measurements.gnss_position`: antenna position
+with the estimated lever arm) gives ``(z, H, R)`` and the update is done in Joseph form. The
+estimate is fed back (closed loop) and the error state reset to zero. Between updates the
+estimate of a Gauss-Markov state decays with its mean, ``x_est(t) = exp(-(t - t_k)/tau)
+x_est(t_k)``. Outages simply skip updates. A run whose covariance or state stops being finite,
+whose covariance gets a negative diagonal, or whose innovation exceeds 10 km, is stopped and
+flagged as diverged, with the reason (:attr:`Solution.message`); what was recorded before
+stays valid.
 
-    z = D (p_ant_pred - p_ant_meas) = dr + [(C_bn l) x] phi - C_bn d_l + v,  R = diag(sd^2)
-    H = [I, 0, [(C_bn l) x], 0 ..., -C_bn]
+The run loop (:func:`_kernel`) is a loop over small compiled pieces, each tested on its own
+or through :func:`transition_matrix`, which runs the same pieces (the per-sample ones are
+inlined into the loop by numba, ``inline="always"``, so the split costs no calls):
 
-(the lever-arm error is truth minus estimate, hence ``-C_bn``). The estimate is fed back
-(closed loop) and the error state reset to zero. Between updates the estimate of a
-Gauss-Markov state decays with its mean, ``x_est(t) = exp(-(t - t_k)/tau) x_est(t_k)``.
-Outages simply skip updates. A run whose
-covariance or state stops being finite, whose covariance gets a negative diagonal, or whose
-innovation exceeds 10 km, is stopped and flagged as diverged; what was recorded before stays
-valid.
+* :func:`compensation`, :func:`compensate`: sensor-error estimates applied to the increments;
+* :func:`advance`: one (sub-)interval: compensate, mechanize, :func:`accumulate` the coupling
+  sums;
+* :func:`close_interval`: F T from the sums, Phi, the Gauss-Markov estimate decay
+  (:func:`decay_gauss_markov`); the kernel then propagates P with Q_d;
+* :func:`update`: measurement model and Joseph update; :func:`feedback`: the closed-loop
+  reset; :func:`divergence`: the divergence tests; :func:`record`.
 """
 
 from __future__ import annotations
@@ -27,9 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..base import earth
 from ..base.records import NAV_LLA, NAV_QUAT, NAV_SIZE, NAV_VEL, Measurements
-from ..base.rotations import quat_to_dcm
-from . import kalman
+from ..base.rotations import quat_mult, quat_normalize_into, quat_to_dcm, rotvec_to_quat
+from . import kalman, measurements
 from .error_state import (
     P_GAUSS_MARKOV,
     Q_ACCEL_BIAS,
@@ -40,186 +49,288 @@ from .error_state import (
     FilterModel,
     build_FT,
 )
-from .strapdown import quat_dcm, quat_mult, radii, rotvec_quat, step
+from .strapdown import step
 
 STATUS_OK, STATUS_DIVERGED = 0, 1
+REASON_NONE, REASON_COV, REASON_NAV, REASON_VARIANCE, REASON_INNOVATION = range(5)
+INNOVATION_LIMIT_M = 1e4
+"""Largest innovation component (m) before a run counts as diverged."""
 
 
 @njit(cache=True)
-def _compensation(est, blk_off, blk_q):
-    """Current gyro bias, accel bias, gyro scale, accel scale, lever arm estimates."""
-    out = np.zeros((5, 3))
+def compensation(est, blk_off, blk_q, comp):
+    """Per-quantity sensor estimates ``comp`` (5, 3): row ``q`` (gyro bias, accel bias, gyro
+    scale, accel scale, lever arm) is the sum of the estimates ``est`` (n,) of every block of
+    quantity ``q``: ``comp[q] = sum_{b: q_b = q} est[o_b:o_b + 3]``."""
+    comp[:, :] = 0.0
     for b in range(len(blk_off)):
         o = blk_off[b]
         for i in range(3):
-            out[blk_q[b], i] += est[o + i]
-    return out
+            comp[blk_q[b], i] += est[o + i]
+
+
+@njit(cache=True, inline="always")
+def compensate(dth_m, dv_m, k, comp, dt, h, dth, dv):
+    """Compensated increments over the fraction ``h`` of the IMU interval ``k`` of ``dt`` s::
+
+        dtheta = (dtheta_m - b_g dt) h / (1 + s_g),   dv = (dv_m - b_a dt) h / (1 + s_a)
+
+    per axis, from row ``k`` of the measured increments ``dth_m``, ``dv_m`` (n, 3) (rad, m/s)
+    and the estimates ``comp`` (5, 3) (:func:`compensation`); written into ``dth``, ``dv`` (3,).
+    """
+    for i in range(3):
+        dth[i] = (dth_m[k, i] - comp[Q_GYRO_BIAS, i] * dt) * h / (1.0 + comp[Q_GYRO_SCALE, i])
+        dv[i] = (dv_m[k, i] - comp[Q_ACCEL_BIAS, i] * dt) * h / (1.0 + comp[Q_ACCEL_SCALE, i])
+
+
+@njit(cache=True, inline="always")
+def accumulate(sums, C, dth, dv, hs):
+    """Add one (sub-)interval of ``hs`` s to the coupling sums ``sums = (sum_C, sum_Cf, sum_Cw)``
+    (3, 3) each::
+
+        sum_C += C_bn hs,   sum_Cf += C_bn diag(dv),   sum_Cw += C_bn diag(dtheta)
+
+    with ``C = C_bn`` (3, 3) at the start of the interval and the compensated increments
+    ``dth``, ``dv`` (3,). (The specific-force integral ``sum C_bn dv`` is the row sum of
+    ``sum_Cf``.)
+    """
+    sum_C, sum_Cf, sum_Cw = sums
+    for i in range(3):
+        for j in range(3):
+            c = C[i, j]
+            sum_C[i, j] += c * hs
+            sum_Cf[i, j] += c * dv[j]
+            sum_Cw[i, j] += c * dth[j]
 
 
 @njit(cache=True)
-def _kernel(nav0, dth_m, dv_m, imu_t, g_t, g_lla, g_sd, rec_idx, blk_off, blk_q, blk_p,
-            blk_tau, qc, P0, lever0, cov_every, out_nav, out_P, out_est, out_z, out_S, out_res):
-    n = P0.shape[0]
-    nav = nav0.copy()
-    prev = nav0.copy()
-    P = P0.copy()
-    est = np.zeros(n)
+def new_sums():
+    """Zeroed coupling sums for :func:`accumulate`."""
+    return np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
+
+
+@njit(cache=True)
+def new_increments():
+    """Zeroed work increments for :func:`advance`: (dtheta, dv, previous dtheta, previous dv)."""
+    return np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
+
+
+@njit(cache=True, inline="always")
+def advance(nav, prev, dth_m, dv_m, k, dt, h, comp, first, inc, sums, C):
+    """One IMU (sub-)interval: compensate, mechanize, accumulate; returns its length ``h dt``.
+
+    Parameters
+    ----------
+    nav, prev : (10,) navigation state and the strapdown's previous state (in place).
+    dth_m, dv_m : (n, 3) measured increments (rad, m/s); ``k`` the interval.
+    dt : length of interval ``k`` (s); h : the fraction of it to advance over (1 for all).
+    comp : (5, 3) sensor estimates (:func:`compensation`).
+    first : True for the first sample (the coning/sculling history is the sample itself).
+    inc : work increments (:func:`new_increments`), compensated, of this and the previous
+        (sub-)interval.
+    sums : coupling sums (:func:`accumulate`). C : (3, 3) work, ``C_bn`` at the start.
+
+    Inlined into the loops that call it (``inline="always"``), as are the pieces it calls.
+    """
+    dth, dv, dth_prev, dv_prev = inc
+    compensate(dth_m, dv_m, k, comp, dt, h, dth, dv)
+    if first:
+        for i in range(3):
+            dth_prev[i], dv_prev[i] = dth[i], dv[i]
+    hs = dt * h
+    step(nav, prev, dth, dv, dth_prev, dv_prev, hs, C)
     for i in range(3):
-        est[n - 3 + i] = lever0[i]
-    FT = np.zeros((n, n))
-    Phi = np.zeros((n, n))
-    w1 = np.zeros((n, n))
-    w2 = np.zeros((n, n))
-    C = np.zeros((3, 3))
-    sumC = np.zeros((3, 3))
-    sumCf = np.zeros((3, 3))
-    sumCw = np.zeros((3, 3))
-    sumCdv = np.zeros(3)
-    sumT = 0.0
-    count = 0
-    dth_prev = np.zeros(3)
-    dv_prev = np.zeros(3)
-    dth = np.zeros(3)
-    dvc = np.zeros(3)
-    comp = _compensation(est, blk_off, blk_q)
-    jg = 0
-    jr = 0
-    n_g = len(g_t)
-    n_rec = len(rec_idx)
+        dth_prev[i], dv_prev[i] = dth[i], dv[i]
+    accumulate(sums, C, dth, dv, hs)
+    return hs
+
+
+@njit(cache=True)
+def decay_gauss_markov(est, T, blk_off, blk_p, blk_tau):
+    """``x_est <- exp(-T / tau) x_est`` for every Gauss-Markov block (the estimate follows the
+    process mean between updates); returns whether any block decayed."""
+    decayed = False
+    for b in range(len(blk_off)):
+        if blk_p[b] == P_GAUSS_MARKOV:
+            a = math.exp(-T / blk_tau[b])
+            for i in range(3):
+                est[blk_off[b] + i] *= a
+            decayed = True
+    return decayed
+
+
+@njit(cache=True)
+def close_interval(nav, est, T, sums, blocks, FT, Phi, work):
+    """End a propagation interval of ``T`` s: ``FT = F T`` from the coupling sums
+    (:func:`insim.navigation.error_state.build_FT`, with the mean specific force
+    ``f_n = sum C_bn dv / T``, the row sums of ``sum_Cf`` over T), ``Phi = I + FT + FT^2 / 2``
+    (:func:`insim.navigation.kalman.transition`), the Gauss-Markov estimate decay, and the
+    sums reset. Returns whether ``est`` changed.
+
+    ``blocks = (offsets, quantity ids, process ids, taus)`` of :meth:`FilterModel.arrays`;
+    ``FT``, ``Phi``, ``work`` (n, n).
+    """
+    blk_off, blk_q, blk_p, blk_tau = blocks
+    sum_C, sum_Cf, sum_Cw = sums
+    fn = ((sum_Cf[0, 0] + sum_Cf[0, 1] + sum_Cf[0, 2]) / T,
+          (sum_Cf[1, 0] + sum_Cf[1, 1] + sum_Cf[1, 2]) / T,
+          (sum_Cf[2, 0] + sum_Cf[2, 1] + sum_Cf[2, 2]) / T)
+    build_FT(FT, nav, T, sum_C, sum_Cf, sum_Cw, fn, blk_off, blk_q, blk_p, blk_tau)
+    kalman.transition(FT, Phi, work)
+    # the estimate of a Gauss-Markov state decays as its mean does; holding it would leave
+    # an unmodelled forcing -x_est/tau in the error dynamics
+    decayed = decay_gauss_markov(est, T, blk_off, blk_p, blk_tau)
+    sum_C[:, :] = 0.0
+    sum_Cf[:, :] = 0.0
+    sum_Cw[:, :] = 0.0
+    return decayed
+
+
+@njit(cache=True)
+def update(P, nav, est, o_lever, y, sd, z, H, R, S, res):
+    """GNSS position update: ``(z, H, R)`` of :func:`insim.navigation.measurements.gnss_position`,
+    then Joseph form (:func:`insim.navigation.kalman.joseph_update`); writes the innovation
+    ``z`` (3,), its covariance ``S`` (3, 3) and the residual ``res = z - H dx`` (3,); P in place.
+    Returns ``dx`` (n,). ``H`` (3, n) and ``R`` (3, 3) are work arrays."""
+    measurements.gnss_position(nav, est, o_lever, y, sd, z, H, R)
+    dx, S_ = kalman.joseph_update(P, H, R, z)
+    S[:, :] = S_
+    res[:] = z - H @ dx
+    return dx
+
+
+@njit(cache=True)
+def feedback(nav, prev, est, dx):
+    """Closed-loop reset with the estimated error ``dx`` (n,) (errors then zero)::
+
+        lat -= dr_N / (R_M + h),  lon -= dr_E / ((R_N + h) cos L),  h += dr_D,  v_n -= dv_n,
+        q_bn <- q(phi) q_bn / |q(phi) q_bn|   (undoes C_est = (I - [phi x]) C),
+        est[9:] += dx[9:]                     (sensor and lever-arm errors: truth minus estimate)
+
+    ``D`` at the estimate before the reset; ``prev[:] = nav`` afterwards (no strapdown
+    extrapolation across the reset).
+    """
+    lat, h = nav[0], nav[2]
+    Rm = earth.meridian_radius(lat) + h
+    Rn = (earth.prime_vertical_radius(lat) + h) * math.cos(lat)
+    nav[0] -= dx[0] / Rm
+    nav[1] -= dx[1] / Rn
+    nav[2] += dx[2]
+    nav[3] -= dx[3]
+    nav[4] -= dx[4]
+    nav[5] -= dx[5]
+    quat_normalize_into(quat_mult(rotvec_to_quat(dx[6], dx[7], dx[8]), nav[6:10]), nav[6:10])
+    prev[:] = nav
+    for i in range(9, len(dx)):
+        est[i] += dx[i]
+
+
+@njit(cache=True)
+def divergence(P, nav, z):
+    """Divergence tests after an update: ``(reason, state, value)`` with reason one of
+    ``REASON_NONE``, ``REASON_COV`` (a covariance entry not finite), ``REASON_NAV`` (the
+    navigation state not finite), ``REASON_VARIANCE`` (``P[i, i] < 0``; zero is legitimate, a
+    state known exactly) or ``REASON_INNOVATION`` (``max |z| > INNOVATION_LIMIT_M``), tested in
+    that order; ``state`` the offending state index and ``value`` the offending value."""
+    if not np.all(np.isfinite(P)):
+        return REASON_COV, -1, np.nan
+    if not np.all(np.isfinite(nav)):
+        return REASON_NAV, -1, np.nan
+    for i in range(P.shape[0]):
+        if P[i, i] < 0.0:
+            return REASON_VARIANCE, i, P[i, i]
+    zmax = np.max(np.abs(z))
+    if zmax > INNOVATION_LIMIT_M:
+        return REASON_INNOVATION, -1, zmax
+    return REASON_NONE, -1, 0.0
+
+
+@njit(cache=True)
+def record(j, nav, P, est, rec):
+    """Write record ``j`` of ``rec = (index, nav (m, 10), P (m, n, n), est (m, n))``."""
+    _, out_nav, out_P, out_est = rec
+    out_nav[j] = nav
+    out_P[j] = P
+    out_est[j] = est
+
+
+@njit(cache=True)
+def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout):
+    """The run loop. ``imu = (time (n+1,), dtheta (n, 3), dv (n, 3))``, ``gnss = (time (g,),
+    lla (g, 3), sd (g, 3))``, ``blocks`` as in :func:`close_interval`, ``rec`` as in
+    :func:`record`, ``gout = (z (g, 3), S (g, 3, 3), res (g, 3))``. Returns ``(status, k, jg,
+    reason, state, value)``: samples done, epochs done, and the divergence test that tripped."""
+    imu_t, dth_m, dv_m = imu
+    g_t, g_lla, g_sd = gnss
+    blk_off, blk_q, _, _ = blocks
+    rec_idx = rec[0]
+    out_z, out_S, out_res = gout
+    n = P0.shape[0]
+    nav, prev, P = nav0.copy(), nav0.copy(), P0.copy()
+    est = np.zeros(n)
+    o_lever = n - 3
+    for b in range(len(blk_off)):
+        if blk_q[b] == Q_LEVER:
+            o_lever = blk_off[b]
+    est[o_lever:o_lever + 3] = lever0
+    FT, Phi, w1, w2 = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    H, R = np.zeros((3, n)), np.zeros((3, 3))
+    C, comp, inc, sums = np.zeros((3, 3)), np.zeros((5, 3)), new_increments(), new_sums()
+    compensation(est, blk_off, blk_q, comp)
+    T, count, jg, jr, first = 0.0, 0, 0, 0, True
+    n_g, n_rec, n_samples = len(g_t), len(rec_idx), dth_m.shape[0]
     if n_rec > 0 and rec_idx[0] == 0:
-        out_nav[0] = nav
-        out_P[0] = P
-        out_est[0] = est
+        record(0, nav, P, est, rec)
         jr = 1
-    n_samples = dth_m.shape[0]
-    first = True
     for k in range(n_samples):
-        t_start = imu_t[k]
-        t_end = imu_t[k + 1]
+        t_start, t_end = imu_t[k], imu_t[k + 1]
         dt = t_end - t_start
         frac_done = 0.0
         while True:
             # next stop: a GNSS epoch inside this interval, or its end
-            upd = False
-            frac = 1.0
-            if jg < n_g and g_t[jg] <= t_end + 1e-9 * dt:
-                frac = min(max((g_t[jg] - t_start) / dt, frac_done), 1.0)
-                upd = True
-            h = frac - frac_done
-            if h > 1e-12:
-                for i in range(3):
-                    dth[i] = ((dth_m[k, i] - comp[Q_GYRO_BIAS, i] * dt) * h
-                              / (1.0 + comp[Q_GYRO_SCALE, i]))
-                    dvc[i] = ((dv_m[k, i] - comp[Q_ACCEL_BIAS, i] * dt) * h
-                              / (1.0 + comp[Q_ACCEL_SCALE, i]))
-                if first:
-                    dth_prev[:] = dth
-                    dv_prev[:] = dvc
-                step(nav, prev, dth, dvc, dth_prev, dv_prev, dt * h, C)
-                if first:
-                    prev[:] = nav0
-                    first = False
-                dth_prev[:] = dth
-                dv_prev[:] = dvc
-                hs = dt * h
-                for i in range(3):
-                    for j in range(3):
-                        sumC[i, j] += C[i, j] * hs
-                        sumCf[i, j] += C[i, j] * dvc[j]
-                        sumCw[i, j] += C[i, j] * dth[j]
-                    sumCdv[i] += C[i, 0] * dvc[0] + C[i, 1] * dvc[1] + C[i, 2] * dvc[2]
-                sumT += hs
+            upd = jg < n_g and g_t[jg] <= t_end + 1e-9 * dt
+            frac = min(max((g_t[jg] - t_start) / dt, frac_done), 1.0) if upd else 1.0
+            if frac - frac_done > 1e-12:
+                T += advance(nav, prev, dth_m, dv_m, k, dt, frac - frac_done, comp, first, inc,
+                             sums, C)
+                first = False
                 frac_done = frac
             if frac >= 1.0 - 1e-12 and not upd:
                 count += 1
-            if (upd or count >= cov_every or k == n_samples - 1) and sumT > 0.0:
-                build_FT(FT, nav, sumT, sumC, sumCf, sumCw, sumCdv / sumT, blk_off, blk_q,
-                         blk_p, blk_tau)
-                kalman.transition(FT, Phi, w1)
-                kalman.propagate(P, Phi, FT, qc, sumT, w1, w2)
-                # the estimate of a Gauss-Markov state decays as its mean does; holding it
-                # would leave an unmodelled forcing -x_est/tau in the error dynamics
-                decayed = False
-                for b in range(len(blk_off)):
-                    if blk_p[b] == P_GAUSS_MARKOV:
-                        a = math.exp(-sumT / blk_tau[b])
-                        for i in range(3):
-                            est[blk_off[b] + i] *= a
-                        decayed = True
-                if decayed:
-                    comp = _compensation(est, blk_off, blk_q)
-                sumC[:, :] = 0.0
-                sumCf[:, :] = 0.0
-                sumCw[:, :] = 0.0
-                sumCdv[:] = 0.0
-                sumT = 0.0
-                count = 0
-            if upd:
-                # GNSS position update with the lever arm
-                quat_dcm(nav[6:10], C)
-                lev = comp[Q_LEVER]
-                cl = C @ lev
-                R_M, R_N = radii(nav[0])
-                Rm = R_M + nav[2]
-                Rn = (R_N + nav[2]) * math.cos(nav[0])
-                z = np.empty(3)
-                z[0] = (nav[0] - g_lla[jg, 0]) * Rm + cl[0]
-                z[1] = (nav[1] - g_lla[jg, 1]) * Rn + cl[1]
-                z[2] = -(nav[2] - g_lla[jg, 2]) + cl[2]
-                H = np.zeros((3, n))
-                for i in range(3):
-                    H[i, i] = 1.0
-                H[0, 7] = -cl[2]
-                H[0, 8] = cl[1]
-                H[1, 6] = cl[2]
-                H[1, 8] = -cl[0]
-                H[2, 6] = -cl[1]
-                H[2, 7] = cl[0]
-                for i in range(3):
-                    for j in range(3):
-                        H[i, n - 3 + j] = -C[i, j]
-                Rmat = np.zeros((3, 3))
-                for i in range(3):
-                    Rmat[i, i] = g_sd[jg, i] ** 2
-                dx, S = kalman.joseph_update(P, H, Rmat, z)
-                out_z[jg] = z
-                out_S[jg] = S
-                out_res[jg] = z - H @ dx
-                # feedback: navigation (estimate minus truth) ...
-                nav[0] -= dx[0] / Rm
-                nav[1] -= dx[1] / Rn
-                nav[2] += dx[2]
-                nav[3] -= dx[3]
-                nav[4] -= dx[4]
-                nav[5] -= dx[5]
-                qphi = rotvec_quat(dx[6], dx[7], dx[8])
-                q = quat_mult(qphi, nav[6:10])
-                nq = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-                for i in range(4):
-                    nav[6 + i] = q[i] / nq
-                prev[:] = nav  # no extrapolation across the reset
-                # ... and sensors / lever arm (truth minus estimate)
-                for i in range(9, n):
-                    est[i] += dx[i]
-                comp = _compensation(est, blk_off, blk_q)
-                ok = np.all(np.isfinite(P)) and np.all(np.isfinite(nav))
-                for i in range(n):  # zero variance is legitimate (a state known exactly)
-                    ok = ok and P[i, i] >= 0.0
-                if not ok or np.max(np.abs(z)) > 1e4:
-                    return STATUS_DIVERGED, k, jg
-                jg += 1
-                if frac >= 1.0 - 1e-12:
-                    # the epoch closed the interval
-                    if not (jg < n_g and g_t[jg] <= t_end + 1e-9 * dt):
-                        break
-                continue
-            break
+            if (upd or count >= cov_every or k == n_samples - 1) and T > 0.0:
+                if close_interval(nav, est, T, sums, blocks, FT, Phi, w1):
+                    compensation(est, blk_off, blk_q, comp)
+                kalman.propagate(P, Phi, FT, qc, T, w1, w2)
+                T, count = 0.0, 0
+            if not upd:
+                break
+            dx = update(P, nav, est, o_lever, g_lla[jg], g_sd[jg], out_z[jg], H, R, out_S[jg],
+                        out_res[jg])
+            feedback(nav, prev, est, dx)
+            compensation(est, blk_off, blk_q, comp)
+            reason, state, value = divergence(P, nav, out_z[jg])
+            if reason != REASON_NONE:
+                return STATUS_DIVERGED, k, jg, reason, state, value
+            jg += 1
+            if frac >= 1.0 - 1e-12 and not (jg < n_g and g_t[jg] <= t_end + 1e-9 * dt):
+                break  # the epoch closed the interval
         while jr < n_rec and rec_idx[jr] == k + 1:
-            out_nav[jr] = nav
-            out_P[jr] = P
-            out_est[jr] = est
+            record(jr, nav, P, est, rec)
             jr += 1
-    return STATUS_OK, n_samples, jg
+    return STATUS_OK, n_samples, jg, REASON_NONE, -1, 0.0
+
+
+def _message(reason: int, state: int, value: float, t: float) -> str:
+    """The divergence message of a kernel reason code at time ``t`` (s)."""
+    if reason == REASON_COV:
+        what = "non-finite covariance"
+    elif reason == REASON_NAV:
+        what = "non-finite navigation state"
+    elif reason == REASON_VARIANCE:
+        what = f"negative variance of state {state} ({value:.3g})"
+    else:
+        what = f"innovation {value:.2g} m exceeds {INNOVATION_LIMIT_M:g} m"
+    return f"{what} at t = {t:.1f} s"
 
 
 @dataclass
@@ -231,8 +342,10 @@ class Solution:
     (m, 3), ``q_bn`` (m, 4), ``P`` (m, n, n) after any update at that time, ``sensor``
     (m, n) the accumulated sensor/lever-arm estimates (zeros in the navigation slots).
     At GNSS epochs (``gnss_time`` (g,)): ``innovation`` (g, 3) in m (NED), its covariance
-    ``S`` (g, 3, 3) and the post-update ``residual`` (g, 3). ``diverged`` is True when the
-    run was stopped; ``n_records`` tells how many records are valid then.
+    ``S`` (g, 3, 3) and the post-update ``residual`` (g, 3). ``status`` is ``"ok"`` or
+    ``"diverged"`` and ``message`` says which divergence test tripped and when (as scipy's
+    ``OdeResult`` does; empty when ok); ``diverged`` is ``status == "diverged"``, and
+    ``n_records`` tells how many records are valid then.
     """
 
     model: FilterModel
@@ -249,6 +362,8 @@ class Solution:
     residual: np.ndarray
     diverged: bool
     n_records: int
+    status: str = "ok"
+    message: str = ""
 
     @property
     def C_bn(self):
@@ -304,21 +419,21 @@ def run(model: FilterModel, measurements: Measurements, record_index=None,
     record_index = np.unique(np.clip(np.asarray(record_index, np.int64), 0, n))
     off, qid, pid, tau, qc, P0 = model.arrays()
     ns, m, g = model.n_states, len(record_index), len(gnss_time)
-    out_nav = np.full((m, NAV_SIZE), np.nan)
-    out_P = np.full((m, ns, ns), np.nan)
-    out_est = np.full((m, ns), np.nan)
-    out_z = np.full((g, 3), np.nan)
-    out_S = np.full((g, 3, 3), np.nan)
-    out_res = np.full((g, 3), np.nan)
-    status, k_done, _ = _kernel(
-        np.asarray(m_.nav0, float), dtheta, dv, time, gnss_time,
-        np.ascontiguousarray(m_.gnss.lla, float), np.ascontiguousarray(m_.gnss.sd_ned, float),
-        record_index, off, qid, pid, tau, qc, P0, np.asarray(m_.lever_arm_b, float), int(cov_every),
-        out_nav, out_P, out_est, out_z, out_S, out_res)
-    n_valid = int(np.sum(record_index <= k_done)) if status == STATUS_DIVERGED else m
+    rec = (record_index, np.full((m, NAV_SIZE), np.nan), np.full((m, ns, ns), np.nan),
+           np.full((m, ns), np.nan))
+    gout = (np.full((g, 3), np.nan), np.full((g, 3, 3), np.nan), np.full((g, 3), np.nan))
+    gnss = (gnss_time, np.ascontiguousarray(m_.gnss.lla, float),
+            np.ascontiguousarray(m_.gnss.sd_ned, float))
+    status, k_done, jg, reason, state, value = _kernel(
+        np.asarray(m_.nav0, float), np.asarray(m_.lever_arm_b, float), (time, dtheta, dv), gnss,
+        (off, qid, pid, tau), qc, P0, int(cov_every), rec, gout)
+    diverged = status == STATUS_DIVERGED
+    n_valid = int(np.sum(record_index <= k_done)) if diverged else m
+    message = _message(reason, state, value, float(gnss_time[jg])) if diverged else ""
+    _, out_nav, out_P, out_est = rec
     return Solution(model, time[record_index], record_index, out_nav[:, NAV_LLA],
-                    out_nav[:, NAV_VEL], out_nav[:, NAV_QUAT], out_P, out_est, gnss_time, out_z,
-                    out_S, out_res, bool(status == STATUS_DIVERGED), n_valid)
+                    out_nav[:, NAV_VEL], out_nav[:, NAV_QUAT], out_P, out_est, gnss_time, *gout,
+                    diverged, n_valid, "diverged" if diverged else "ok", message)
 
 
 def nearest_index(time: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -327,43 +442,44 @@ def nearest_index(time: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.where(np.abs(time[i - 1] - t) <= np.abs(time[i] - t), i - 1, i)
 
 
+@njit(cache=True)
+def _transition(nav0, dtheta, dv, dt, cov_every, est, blocks, Phi_total):
+    """``Phi_total`` (n, n) over the increments, through the run loop's own pieces
+    (:func:`advance`, :func:`close_interval`) with no updates; ``est`` is updated in place as
+    the run loop would (Gauss-Markov decay)."""
+    n = len(est)
+    nav, prev = nav0.copy(), nav0.copy()
+    FT, Phi, work = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    C, comp, inc, sums = np.zeros((3, 3)), np.zeros((5, 3)), new_increments(), new_sums()
+    compensation(est, blocks[0], blocks[1], comp)
+    Phi_total[:, :] = np.eye(n)
+    T = 0.0
+    n_samples = dtheta.shape[0]
+    for k in range(n_samples):
+        T += advance(nav, prev, dtheta, dv, k, dt, 1.0, comp, k == 0, inc, sums, C)
+        if (k + 1) % cov_every == 0 or k == n_samples - 1:
+            if close_interval(nav, est, T, sums, blocks, FT, Phi, work):
+                compensation(est, blocks[0], blocks[1], comp)
+            Phi_total[:, :] = Phi @ Phi_total
+            T = 0.0
+
+
 def transition_matrix(model: FilterModel, nav0, dtheta, dv, dt: float, cov_every: int = 25,
                       sensor_estimate=None) -> np.ndarray:
-    """The filter's discrete transition Phi (n, n) over increments (n_samples, 3), built
-    exactly as the run loop builds it (for Jacobian tests and observability analysis).
-    Loops in Python: for short spans only."""
+    """The filter's discrete transition Phi (n, n) over increments (n_samples, 3) at a constant
+    interval ``dt`` (s), from the navigation state ``nav0`` (10,) and the sensor estimate
+    ``sensor_estimate`` (n,) (default zeros), with P's propagation interval ``cov_every``
+    samples: the product of the interval transitions the run loop builds between updates, by
+    the same compiled pieces (for Jacobian tests and observability analysis)."""
+    if cov_every < 1:
+        raise ValueError("`cov_every` must be a positive integer")
     off, qid, pid, tau, _, _ = model.arrays()
     n = model.n_states
-    nav = np.asarray(nav0, float).copy()
-    prev = nav.copy()
-    est = np.zeros(n) if sensor_estimate is None else np.asarray(sensor_estimate, float)
-    comp = _compensation(est, off, qid)
-    Phi_total = np.eye(n)
-    FT, Phi, work = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    C = np.zeros((3, 3))
-    sums = [np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3)]
-    T = 0.0
-    dth_p = dv_p = None
-    for k in range(len(dtheta)):
-        dth = (dtheta[k] - comp[Q_GYRO_BIAS] * dt) / (1 + comp[Q_GYRO_SCALE])
-        dvc = (dv[k] - comp[Q_ACCEL_BIAS] * dt) / (1 + comp[Q_ACCEL_SCALE])
-        if dth_p is None:
-            dth_p, dv_p = dth, dvc
-        step(nav, prev, dth, dvc, dth_p, dv_p, dt, C)
-        if k == 0:
-            prev[:] = nav0
-        dth_p, dv_p = dth, dvc
-        sums[0] += C * dt
-        sums[1] += C * dvc[None, :]
-        sums[2] += C * dth[None, :]
-        sums[3] += C @ dvc
-        T += dt
-        if (k + 1) % cov_every == 0 or k == len(dtheta) - 1:
-            build_FT(FT, nav, T, sums[0], sums[1], sums[2], sums[3] / T, off, qid, pid, tau)
-            kalman.transition(FT, Phi, work)
-            Phi_total = Phi @ Phi_total
-            sums = [np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3)]
-            T = 0.0
+    est = np.zeros(n) if sensor_estimate is None else np.array(sensor_estimate, float)
+    Phi_total = np.empty((n, n))
+    _transition(np.asarray(nav0, float).copy(), np.ascontiguousarray(dtheta, float),
+                np.ascontiguousarray(dv, float), float(dt), int(cov_every), est,
+                (off, qid, pid, tau), Phi_total)
     return Phi_total
 
 

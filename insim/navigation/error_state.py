@@ -208,7 +208,13 @@ def build_model(name: str, blocks, tuning: ImuSpec, nav_p0_sd, lever_arm_sd: flo
 
 @njit(cache=True)
 def nav_FT(FT, lat, h, vn, ve, vd, fn, T):
-    """Write the 9x9 navigation block of F*T (EQUATIONS.md) into FT (zeroed by the caller)."""
+    """Write the 9x9 navigation block of F*T (EQUATIONS.md) into FT (zeroed by the caller).
+
+    ``lat, h`` (rad, m), ``vn, ve, vd`` (m/s) the state, ``fn`` (3-indexable) the specific force
+    in n (m/s^2), ``T`` the interval (s). The attitude block is ``-[omega_in_n x] T`` with
+    ``omega_in_n = omega_ie_n + omega_en_n`` (:func:`insim.base.earth.earth_rate`,
+    :func:`insim.base.earth.transport_rate`).
+    """
     R_M, R_N = earth.meridian_radius(lat), earth.prime_vertical_radius(lat)
     Rm, Rn = R_M + h, R_N + h
     cl, sl = math.cos(lat), math.sin(lat)
@@ -257,10 +263,10 @@ def nav_FT(FT, lat, h, vn, ve, vd, fn, T):
     FT[6, 4] = T / Rn
     FT[7, 3] = -T / Rm
     FT[8, 4] = -tl / Rn * T
-    # -[omega_in x] phi
-    wx = we * cl + ve / Rn
-    wy = -vn / Rm
-    wz = -we * sl - ve * tl / Rn
+    # -[omega_in x] phi, omega_in = omega_ie + omega_en
+    wie = earth.earth_rate(lat)
+    wen = earth.transport_rate(lat, h, vn, ve)
+    wx, wy, wz = wie[0] + wen[0], wie[1] + wen[1], wie[2] + wen[2]
     FT[6, 7] = wz * T
     FT[6, 8] = -wy * T
     FT[7, 6] = -wz * T
@@ -271,10 +277,16 @@ def nav_FT(FT, lat, h, vn, ve, vd, fn, T):
 
 @njit(cache=True)
 def build_FT(FT, nav, T, sumC, sumCf, sumCw, fn, blk_off, blk_q, blk_p, blk_tau):
-    """F*T over an interval of length T (FT zeroed and filled).
+    """F*T (n, n) over an interval of length T (FT zeroed and filled).
 
     ``sumC = sum C_bn dt``, ``sumCf = sum C_bn diag(dv_b)``, ``sumCw = sum C_bn diag(dtheta_b)``
-    over the interval; ``fn`` the mean specific force in n; ``nav`` the state at its end.
+    (3, 3) over the interval; ``fn`` (3-indexable) the mean specific force in n; ``nav`` (10,)
+    the state at its end; ``blk_*`` the block description of :meth:`FilterModel.arrays`.
+    The sensor columns::
+
+        accel bias  F_v,b T = sum C_bn dt           gyro bias   F_phi,b T = -sum C_bn dt
+        accel scale F_v,s T = sum C_bn diag(dv_b)   gyro scale  F_phi,s T = -sum C_bn diag(dtheta_b)
+        Gauss-Markov block  F_bb T = -T / tau I
     """
     FT[:, :] = 0.0
     nav_FT(FT, nav[0], nav[2], nav[3], nav[4], nav[5], fn, T)

@@ -39,19 +39,32 @@ def transition(A, Phi, work):
 
 @njit(cache=True)
 def propagate(P, Phi, A, qc, T, w1, w2):
-    """P <- Phi P Phi^T + Q_d in place; w1, w2 are (n, n) work arrays."""
+    """P <- Phi P Phi^T + Q_d in place (P symmetric); w1, w2 are (n, n) work arrays.
+
+    ``Q_d = diag(qc) T + (A diag(qc) + diag(qc) A^T) T / 2`` with ``A = F T``. Only the lower
+    triangle of ``Phi (Phi P)^T`` is formed, row ``i`` from the nonzeros of ``Phi[i]`` (cheap
+    for the dense navigation rows at the top of an error state), and mirrored, so P stays
+    exactly symmetric.
+    """
     n = P.shape[0]
     _sparse_matmul(Phi, P, w1)          # w1 = Phi P
     for i in range(n):                  # w2 = (Phi P)^T = P Phi^T
         for j in range(n):
             w2[i, j] = w1[j, i]
-    _sparse_matmul(Phi, w2, w1)         # w1 = Phi P Phi^T
-    for i in range(n):
-        for j in range(i, n):
+    for i in range(n):                  # P[i, :i+1] = (Phi P Phi^T)[i, :i+1]
+        for j in range(i + 1):
+            P[i, j] = 0.0
+        for k in range(n):
+            a = Phi[i, k]
+            if a != 0.0:
+                for j in range(i + 1):
+                    P[i, j] += a * w2[k, j]
+    for i in range(n):                  # + Q_d, mirrored
+        for j in range(i + 1):
             qd = 0.5 * T * (A[i, j] * qc[j] + qc[i] * A[j, i])
             if i == j:
                 qd += qc[i] * T
-            v = 0.5 * (w1[i, j] + w1[j, i]) + qd
+            v = P[i, j] + qd
             P[i, j] = v
             P[j, i] = v
 

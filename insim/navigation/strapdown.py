@@ -31,66 +31,10 @@ from numba import njit
 
 from ..base import earth
 from ..base.records import pack
-from ..base.rotations import quat_to_dcm
+from ..base.rotations import quat_mult, quat_normalize_into, quat_to_dcm, quat_to_dcm_into, rotvec_to_quat
 
 
-@njit(cache=True)
-def radii(lat):
-    """(R_M, R_N) in m at latitude ``lat`` (scalar, for the kernels)."""
-    return earth.meridian_radius(lat), earth.prime_vertical_radius(lat)
-
-
-@njit(cache=True)
-def quat_mult(p, q):
-    """Hamilton product p q of scalar-first quaternions."""
-    return np.array([
-        p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
-        p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
-        p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
-        p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
-    ])
-
-
-@njit(cache=True)
-def rotvec_quat(x, y, z):
-    """Quaternion of the rotation vector (x, y, z) in rad."""
-    a2 = x * x + y * y + z * z
-    if a2 < 1e-16:
-        s = 0.5 - a2 / 48.0
-        c = 1.0 - a2 / 8.0
-    else:
-        a = math.sqrt(a2)
-        s = math.sin(a / 2) / a
-        c = math.cos(a / 2)
-    return np.array([c, s * x, s * y, s * z])
-
-
-@njit(cache=True)
-def quat_dcm(q, C):
-    """Write the DCM of unit quaternion q into C (3, 3)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    C[0, 0] = w * w + x * x - y * y - z * z
-    C[0, 1] = 2 * (x * y - w * z)
-    C[0, 2] = 2 * (x * z + w * y)
-    C[1, 0] = 2 * (x * y + w * z)
-    C[1, 1] = w * w - x * x + y * y - z * z
-    C[1, 2] = 2 * (y * z - w * x)
-    C[2, 0] = 2 * (x * z - w * y)
-    C[2, 1] = 2 * (y * z + w * x)
-    C[2, 2] = w * w - x * x - y * y + z * z
-
-
-@njit(cache=True)
-def nav_rates(lat, h, vn, ve, vd):
-    """(omega_ie_n, omega_en_n, g) at a position and velocity."""
-    R_M, R_N = radii(lat)
-    sl, cl = math.sin(lat), math.cos(lat)
-    wie = np.array([earth.OMEGA_E * cl, 0.0, -earth.OMEGA_E * sl])
-    wen = np.array([ve / (R_N + h), -vn / (R_M + h), -ve * sl / cl / (R_N + h)])
-    return wie, wen, earth.gravity(lat, h)
-
-
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     """Advance ``nav`` (10,) in place over one IMU interval.
 
@@ -103,6 +47,10 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     dth_prev, dv_prev : (3,) increments of the previous interval.
     dt : interval in s.
     C : (3, 3) work array; holds ``C_bn(k-1)`` on exit (used by the filter).
+
+    The rates, gravity and quaternion algebra are the kernels of :mod:`insim.base.earth` and
+    :mod:`insim.base.rotations`; like them, ``step`` is inlined into the loops that call it
+    (``inline="always"``: :func:`mechanize` here, the filter's ``advance``).
     """
     # midpoint position/velocity by extrapolation from the two previous epochs
     lat_m = 1.5 * nav[0] - 0.5 * nav_prev[0]
@@ -110,7 +58,9 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     vn_m = 1.5 * nav[3] - 0.5 * nav_prev[3]
     ve_m = 1.5 * nav[4] - 0.5 * nav_prev[4]
     vd_m = 1.5 * nav[5] - 0.5 * nav_prev[5]
-    wie, wen, g = nav_rates(lat_m, h_m, vn_m, ve_m, vd_m)
+    wie = earth.earth_rate(lat_m)
+    wen = earth.transport_rate(lat_m, h_m, vn_m, ve_m)
+    g = earth.gravity(lat_m, h_m)
     zx, zy, zz = (wie[0] + wen[0]) * dt, (wie[1] + wen[1]) * dt, (wie[2] + wen[2]) * dt
 
     # sculling-corrected body velocity increment
@@ -127,7 +77,7 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     fx += (dth[0] * tdv - dv[0] * tt) / 6
     fy += (dth[1] * tdv - dv[1] * tt) / 6
     fz += (dth[2] * tdv - dv[2] * tt) / 6
-    quat_dcm(nav[6:10], C)
+    quat_to_dcm_into(nav[6:10], C)
     an = C[0, 0] * fx + C[0, 1] * fy + C[0, 2] * fz
     ae = C[1, 0] * fx + C[1, 1] * fy + C[1, 2] * fz
     ad = C[2, 0] * fx + C[2, 1] * fy + C[2, 2] * fz
@@ -152,10 +102,10 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     # position, trapezoidal with midpoint radii
     h_new = nav[2] - 0.5 * (vd0 + nav[5]) * dt
     h_mid = 0.5 * (nav[2] + h_new)
-    R_M, R_N = radii(nav[0])
+    R_M = earth.meridian_radius(nav[0])
     lat_new = nav[0] + 0.5 * (vn0 + nav[3]) / (R_M + h_mid) * dt
     lat_mid = 0.5 * (nav[0] + lat_new)
-    R_M, R_N = radii(lat_mid)
+    R_M, R_N = earth.meridian_radius(lat_mid), earth.prime_vertical_radius(lat_mid)
     lat_new = nav[0] + 0.5 * (vn0 + nav[3]) / (R_M + h_mid) * dt
     lat_mid = 0.5 * (nav[0] + lat_new)
     nav[1] += 0.5 * (ve0 + nav[4]) / ((R_N + h_mid) * math.cos(lat_mid)) * dt
@@ -163,17 +113,14 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     nav[2] = h_new
 
     # attitude: recompute omega_in at the midpoint with the updated velocity
-    wie, wen, g = nav_rates(lat_mid, h_mid, 0.5 * (vn0 + nav[3]), 0.5 * (ve0 + nav[4]),
-                            0.5 * (vd0 + nav[5]))
-    qn = rotvec_quat(-(wie[0] + wen[0]) * dt, -(wie[1] + wen[1]) * dt, -(wie[2] + wen[2]) * dt)
+    wie = earth.earth_rate(lat_mid)
+    wen = earth.transport_rate(lat_mid, h_mid, 0.5 * (vn0 + nav[3]), 0.5 * (ve0 + nav[4]))
+    qn = rotvec_to_quat(-(wie[0] + wen[0]) * dt, -(wie[1] + wen[1]) * dt, -(wie[2] + wen[2]) * dt)
     bx = dth[0] + (dth_prev[1] * dth[2] - dth_prev[2] * dth[1]) / 12
     by = dth[1] + (dth_prev[2] * dth[0] - dth_prev[0] * dth[2]) / 12
     bz = dth[2] + (dth_prev[0] * dth[1] - dth_prev[1] * dth[0]) / 12
-    qb = rotvec_quat(bx, by, bz)
-    q = quat_mult(qn, quat_mult(nav[6:10], qb))
-    nq = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-    for i in range(4):
-        nav[6 + i] = q[i] / nq
+    qb = rotvec_to_quat(bx, by, bz)
+    quat_normalize_into(quat_mult(qn, quat_mult(nav[6:10], qb)), nav[6:10])
 
 
 @njit(cache=True)
@@ -186,8 +133,6 @@ def _run(nav0, dtheta, dv, dt, out):
     for k in range(n):
         kp = k - 1 if k > 0 else 0
         step(nav, prev, dtheta[k], dv[k], dtheta[kp], dv[kp], dt, C)
-        if k == 0:
-            prev[:] = nav0
         out[k + 1] = nav
 
 

@@ -1,0 +1,13 @@
+"""Simulation layer: truth trajectories, exact IMU increments, truth sensor errors, scenarios.
+
+:mod:`~insim.simulation.trajectory` (the trajectory contract, file trajectories, exact
+increments), :mod:`~insim.simulation.survey` (the aerial survey flight),
+:mod:`~insim.simulation.imu` (truth IMU error processes, Allan deviation),
+:mod:`~insim.simulation.gnss` (antenna positions with noise and outages),
+:mod:`~insim.simulation.scenario` (one seeded run: :class:`~insim.base.records.Measurements`
+for the filter and a :class:`~insim.simulation.scenario.Reference` for the analysis) and
+:mod:`~insim.simulation.replay` (the same types from a recorded log; export of a simulated run).
+
+May import: :mod:`insim.base`, :mod:`insim.formats`. Never the navigation layer: the truth is
+made without knowing the filter.
+"""

@@ -9,6 +9,9 @@ outage window are dropped.
 
 from __future__ import annotations
 
+import math
+import numbers
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,9 +21,51 @@ from ..base.records import GnssMeasurements
 from ..base.rotations import euler_to_dcm
 
 
+def _finite(x) -> bool:
+    """Whether ``x`` is a finite real number."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _sequence(x, n: int) -> bool:
+    """Whether ``x`` is a sequence (not a string) of length ``n``."""
+    return isinstance(x, Sequence | np.ndarray) and not isinstance(x, str) and len(x) == n
+
+
+def _triple(name: str, values, positive: bool, top: float) -> tuple:
+    """Three finite, non-negative (or positive) numbers of at most ``top`` as a float tuple,
+    else ValueError."""
+    if not _sequence(values, 3):
+        raise ValueError(f"`{name}` must be three numbers (N, E, D), got {values!r}")
+    for i, v in enumerate(values):
+        if not _finite(v) or v < 0 or (positive and v == 0):
+            raise ValueError(f"`{name}[{i}]` must be finite and {'positive' if positive else 'non-negative'}"
+                             f", got {v}")
+        if v > top:
+            raise ValueError(f"`{name}[{i}]` must be at most {top:g} m, got {v}")
+    return tuple(float(v) for v in values)
+
+
+MAX_SD_M = 1000.0
+"""Largest accepted measurement sd (white or Gauss-Markov), m: beyond any GNSS solution."""
+MAX_LEVER_ARM_M = 100.0
+"""Largest accepted lever-arm component, m (larger than any aircraft)."""
+MAX_TIME_S = 1e6
+"""Largest accepted time in a GNSS spec (outage ends, correlation time), s: 11.6 days, far
+beyond any flight."""
+MAX_OFFSET_S = 3600.0
+"""Largest accepted epoch offset, s."""
+
+
 @dataclass
 class GnssSpec:
-    """GNSS spec in SI. ``rate_hz == 0`` means no measurements (preset ``none``)."""
+    """GNSS spec in SI. ``rate_hz == 0`` means no measurements (preset ``none``).
+
+    Construction checks every value (all finite, each within its physical range: sds up to
+    :data:`MAX_SD_M`, lever-arm components up to :data:`MAX_LEVER_ARM_M`, times up to
+    :data:`MAX_TIME_S`, the offset up to :data:`MAX_OFFSET_S`) and raises :class:`ValueError`
+    naming the field, e.g. ``"`sd_ned[1]` must be finite and positive, got 0.0"``; the
+    sequences are stored as float tuples.
+    """
 
     rate_hz: float = 1.0
     sd_ned: tuple = (0.03, 0.03, 0.05)
@@ -31,14 +76,37 @@ class GnssSpec:
     offset_s: float = 0.0
 
     def __post_init__(self):
-        if not (self.rate_hz == 0 or 0.1 <= self.rate_hz <= 20):
-            raise ValueError("`rate_hz` must be 0 (no GNSS) or within [0.1, 20]")
-        if len(self.sd_ned) != 3 or min(self.sd_ned) <= 0:
-            raise ValueError("`sd_ned` must be three positive standard deviations")
-        if len(self.gm_sd_ned) != 3 or min(self.gm_sd_ned) < 0:
-            raise ValueError("`gm_sd_ned` must be three non-negative values")
-        if len(self.lever_arm_b) != 3:
-            raise ValueError("`lever_arm_b` must have three components")
+        if not _finite(self.rate_hz) or not (self.rate_hz == 0 or 0.1 <= self.rate_hz <= 20):
+            raise ValueError(f"`rate_hz` must be 0 (no GNSS) or within [0.1, 20] Hz, got {self.rate_hz}")
+        self.sd_ned = _triple("sd_ned", self.sd_ned, positive=True, top=MAX_SD_M)
+        self.gm_sd_ned = _triple("gm_sd_ned", self.gm_sd_ned, positive=False, top=MAX_SD_M)
+        if not _finite(self.gm_tau_s) or self.gm_tau_s <= 0:
+            raise ValueError(f"`gm_tau_s` must be finite and positive, got {self.gm_tau_s}")
+        if self.gm_tau_s > MAX_TIME_S:
+            raise ValueError(f"`gm_tau_s` must be at most {MAX_TIME_S:g} s, got {self.gm_tau_s}")
+        lever = self.lever_arm_b
+        if not _sequence(lever, 3) or not all(_finite(x) for x in lever):
+            raise ValueError("`lever_arm_b` must be three finite numbers (body forward, right, down; m), "
+                             f"got {list(lever) if _sequence(lever, 3) else lever!r}")
+        for i, x in enumerate(lever):
+            if abs(x) > MAX_LEVER_ARM_M:
+                raise ValueError(f"`lever_arm_b[{i}]` must lie in [-{MAX_LEVER_ARM_M:g}, "
+                                 f"{MAX_LEVER_ARM_M:g}] m, got {x}")
+        self.lever_arm_b = tuple(float(x) for x in lever)
+        if isinstance(self.outages, str) or not isinstance(self.outages, Sequence):
+            raise ValueError(f"`outages` must be a list of [start_s, end_s] pairs, got {self.outages!r}")
+        outages = []
+        for i, o in enumerate(self.outages):
+            if (not _sequence(o, 2) or not all(_finite(x) for x in o)
+                    or not 0 <= o[0] < o[1] <= MAX_TIME_S):
+                raise ValueError(f"`outages[{i}]` must be [start_s, end_s], finite, with 0 <= start_s < end_s"
+                                 f" <= {MAX_TIME_S:g}, got {list(o) if isinstance(o, Sequence) else o!r}")
+            outages.append((float(o[0]), float(o[1])))
+        self.outages = outages
+        if not _finite(self.offset_s) or self.offset_s < 0:
+            raise ValueError(f"`offset_s` must be finite and non-negative, got {self.offset_s}")
+        if self.offset_s > MAX_OFFSET_S:
+            raise ValueError(f"`offset_s` must be at most {MAX_OFFSET_S:g} s, got {self.offset_s}")
 
 
 def epochs(spec: GnssSpec, t0: float, t1: float) -> np.ndarray:

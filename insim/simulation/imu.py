@@ -1,6 +1,6 @@
 """Truth IMU error processes, grade presets and Allan deviation.
 
-Per axis, for gyros and accelerometers alike (paper eqs. 1-8, EQUATIONS.md "Sensor model")::
+Per axis, for gyros and accelerometers alike (Sun et al. 2008, eqs. 1-8; Groves 2013, sec. 4.4)::
 
     omega_meas = (I + diag(s) + M) omega + b + w,    b = b_c + b_rw + b_gm
 

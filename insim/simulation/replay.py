@@ -9,14 +9,26 @@ that another tool (or a replay) can read.
 from __future__ import annotations
 
 import functools
+import math
+import numbers
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..base.records import GnssMeasurements, Measurements, pack
+from ..base.records import NAV_LLA, NAV_QUAT, NAV_VEL, GnssMeasurements, Measurements, pack
 from ..base.rotations import dcm_to_euler, euler_to_dcm, quat_to_dcm, wrap_angle
-from ..formats.logs import DataError, Log, read_log, write_scenario_yaml, write_table
+from ..formats.logs import (
+    HEIGHT_RANGE_M,
+    DataError,
+    Log,
+    read_log,
+    write_reference,
+    write_scenario_yaml,
+    write_table,
+)
+from .gnss import MAX_LEVER_ARM_M
 from .scenario import Reference, Scenario
 from .trajectory import Truth
 
@@ -24,6 +36,8 @@ from .trajectory import Truth
 def interpolate_reference(log: Log, t: np.ndarray):
     """Reference (lla, vel_n, rph) at times t: linear in position and velocity, linear in
     unwrapped Euler angles (exact at the reference's own samples)."""
+    if log.ref_time is None or log.ref_lla is None or log.ref_vel_n is None or log.ref_rph is None:
+        raise ValueError("the log has no reference trajectory")
     lla = np.column_stack([np.interp(t, log.ref_time, log.ref_lla[:, i]) for i in range(3)])
     vel = np.column_stack([np.interp(t, log.ref_time, log.ref_vel_n[:, i]) for i in range(3)])
     unwrapped = np.unwrap(log.ref_rph, axis=0)
@@ -32,12 +46,42 @@ def interpolate_reference(log: Log, t: np.ndarray):
     return lla, vel, rph
 
 
+MAX_TIME_S = 1e10
+"""Largest accepted magnitude of a log time (``start_s``, ``end_s``), s: GPS time since 1980
+is 1.4e9 s."""
+MAX_SPEED_MPS = 1000.0
+"""Largest accepted initial velocity component, m/s."""
+INIT_RANGES = {  # name: (lo, hi, brackets, unit, SI factor)
+    "lat_deg": (-89.0, 89.0, "()", "deg", np.pi / 180), "lon_deg": (-180.0, 180.0, "[]", "deg", np.pi / 180),
+    "height_m": (*HEIGHT_RANGE_M, "[]", "m", 1.0),
+    "vel_n_mps": (-MAX_SPEED_MPS, MAX_SPEED_MPS, "[]", "m/s", 1.0),
+    "vel_e_mps": (-MAX_SPEED_MPS, MAX_SPEED_MPS, "[]", "m/s", 1.0),
+    "vel_d_mps": (-MAX_SPEED_MPS, MAX_SPEED_MPS, "[]", "m/s", 1.0),
+    "roll_deg": (-180.0, 180.0, "[]", "deg", np.pi / 180),
+    "pitch_deg": (-90.0, 90.0, "[]", "deg", np.pi / 180),
+    "heading_deg": (-360.0, 360.0, "[]", "deg", np.pi / 180),
+}
+"""The physical range of each initial-state value, in the units of its name (``init`` is
+stored in SI: radians), in the order of :data:`insim.formats.logs.INIT_KEYS`."""
+
+
+def _finite(x) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
+
+
 @dataclass(frozen=True)
 class ReplaySpec:
     """A log to replay (paths and options; hashable, cheap to send to workers).
 
     ``init``: (lat, lon rad, h m, v_N, v_E, v_D m/s, roll, pitch, heading rad) of the
     filter's initial estimate, or None to take it from the reference at the first sample.
+
+    Construction checks the values (not the files; :func:`insim.formats.logs.read_log` reads
+    them) and raises :class:`ValueError` naming the field: ``start_s`` and ``end_s`` finite
+    (or None) within :data:`MAX_TIME_S` and in order (:meth:`check_window`), ``init`` within
+    :data:`INIT_RANGES` (:meth:`check_init`, named as ``init.height_m``), ``rate_hz`` positive,
+    ``lever_arm_b`` three finite numbers within
+    :data:`insim.simulation.gnss.MAX_LEVER_ARM_M`.
     """
 
     imu: str
@@ -48,6 +92,55 @@ class ReplaySpec:
     init: tuple | None = None
     rate_hz: float | None = None
     lever_arm_b: tuple = (0.0, 0.0, 0.0)
+
+    def __post_init__(self):
+        for name in ("imu", "gnss"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ValueError(f"`{name}` must be a file name, got {getattr(self, name)!r}")
+        self.check_window(self.start_s, self.end_s)
+        if self.init is not None:
+            self.check_init(self.init)
+            object.__setattr__(self, "init", tuple(float(x) for x in self.init))
+        if self.rate_hz is not None and not (_finite(self.rate_hz) and 0 < self.rate_hz <= 1e4):
+            raise ValueError(f"`rate_hz` must lie in (0, 10000] Hz, got {self.rate_hz}")
+        lever = self.lever_arm_b
+        if (isinstance(lever, str) or not isinstance(lever, Sequence | np.ndarray) or len(lever) != 3
+                or not all(_finite(x) for x in lever)):
+            raise ValueError(f"`lever_arm_b` must be three finite numbers (body forward, right, down; m), "
+                             f"got {lever!r}")
+        for i, x in enumerate(lever):
+            if abs(x) > MAX_LEVER_ARM_M:
+                raise ValueError(f"`lever_arm_b[{i}]` must lie in [-{MAX_LEVER_ARM_M:g}, "
+                                 f"{MAX_LEVER_ARM_M:g}] m, got {x}")
+        object.__setattr__(self, "lever_arm_b", tuple(float(x) for x in lever))
+
+    @staticmethod
+    def check_window(start_s, end_s) -> None:
+        """Check the cut ``[start_s, end_s]`` of a log (either None: from the start / to the
+        end); ValueError naming ``start_s`` or ``end_s``."""
+        for name, v in (("start_s", start_s), ("end_s", end_s)):
+            if v is not None and not (_finite(v) and abs(v) <= MAX_TIME_S):
+                raise ValueError(f"`{name}` must be a finite time within +-{MAX_TIME_S:g} s (or null), "
+                                 f"got {v}")
+        if start_s is not None and end_s is not None and not end_s > start_s:
+            raise ValueError(f"`end_s` must be greater than start_s ({start_s}), got {end_s}")
+
+    @staticmethod
+    def check_init(init) -> None:
+        """Check an initial state (9 values in SI, the order of :data:`INIT_RANGES`);
+        ValueError naming the value as ``init.<name>`` and showing it in its own unit."""
+        if (isinstance(init, str) or not isinstance(init, Sequence | np.ndarray)
+                or len(init) != len(INIT_RANGES)):
+            raise ValueError(f"`init` must be {len(INIT_RANGES)} numbers ({', '.join(INIT_RANGES)}), "
+                             f"got {init!r}")
+        for x, (name, (lo, hi, brackets, unit, si)) in zip(init, INIT_RANGES.items(), strict=True):
+            if not _finite(x):
+                raise ValueError(f"`init.{name}` must be a finite number, got {x!r}")
+            v = x / si
+            ok = (v >= lo if brackets[0] == "[" else v > lo) and (v <= hi if brackets[1] == "]" else v < hi)
+            if not ok:
+                raise ValueError(f"`init.{name}` must lie in {brackets[0]}{lo:g}, {hi:g}{brackets[1]} "
+                                 f"{unit}, got {v:.10g}")
 
 
 @functools.lru_cache(maxsize=2)
@@ -60,8 +153,8 @@ def replay_scenario(spec: ReplaySpec):
         lla, vel, rph = interpolate_reference(log, log.imu_time)
         truth = Truth(log.imu_time, lla, vel, rph, None, None)
     if spec.init is not None:
-        x = np.asarray(spec.init, float)
-        nav0 = pack(x[:3], x[3:6], euler_to_dcm(x[6:9]))
+        lla0, vel0, rph0 = np.reshape(np.asarray(spec.init, float), (3, 3))
+        nav0 = pack(lla0, vel0, euler_to_dcm(rph0))
     elif truth is not None:
         nav0 = pack(truth.lla[0], truth.vel_n[0], euler_to_dcm(truth.rph[0]))
     else:
@@ -91,13 +184,12 @@ def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 1
     if idx[-1] != len(m.time) - 1:
         idx = np.append(idx, len(m.time) - 1)
     tr = ref.truth
-    write_table(paths["reference"], "reference",
-                np.column_stack([np.zeros(len(idx)), tr.time[idx], np.degrees(tr.lla[idx, :2]),
-                                 tr.lla[idx, 2], tr.vel_n[idx], np.degrees(tr.rph[idx])]))
-    rph0 = dcm_to_euler(quat_to_dcm(m.nav0[6:]))
-    init = {"lat_deg": float(np.degrees(m.nav0[0])), "lon_deg": float(np.degrees(m.nav0[1])),
-            "height_m": float(m.nav0[2]), "vel_n_mps": float(m.nav0[3]),
-            "vel_e_mps": float(m.nav0[4]), "vel_d_mps": float(m.nav0[5]),
+    write_reference(paths["reference"], tr.time[idx], tr.lla[idx], tr.vel_n[idx], tr.rph[idx])
+    lla0, vel0 = m.nav0[NAV_LLA], m.nav0[NAV_VEL]
+    rph0 = dcm_to_euler(quat_to_dcm(m.nav0[NAV_QUAT]))
+    init = {"lat_deg": float(np.degrees(lla0[0])), "lon_deg": float(np.degrees(lla0[1])),
+            "height_m": float(lla0[2]), "vel_n_mps": float(vel0[0]),
+            "vel_e_mps": float(vel0[1]), "vel_d_mps": float(vel0[2]),
             "roll_deg": float(np.degrees(rph0[0])), "pitch_deg": float(np.degrees(rph0[1])),
             "heading_deg": float(np.degrees(rph0[2]))}
     meta = {

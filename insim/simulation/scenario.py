@@ -22,14 +22,16 @@ from ..base.records import Measurements, pack
 from ..base.rotations import euler_to_dcm, rotvec_to_dcm
 from ..base.sensors import ImuSpec
 from . import gnss, imu
-from .survey import SurveyStrips
+from .survey import SurveyParams, SurveyStrips
 from .trajectory import FileTrajectory, Truth, exact_imu
 
 
 @dataclass(frozen=True)
 class TrajectorySpec:
-    """Hashable trajectory description: ``kind`` ``survey_strips`` or ``file``, and the
-    constructor keyword arguments as a sorted tuple of pairs."""
+    """Hashable trajectory description: ``kind`` ``survey_strips`` or ``file``, and its
+    parameters as a sorted tuple of pairs: fields of
+    :class:`~insim.simulation.survey.SurveyParams` (missing ones take their defaults) or
+    ``(("path", ...),)``. :meth:`build` raises :class:`ValueError` naming a bad parameter."""
 
     kind: str = "survey_strips"
     params: tuple = ()
@@ -37,10 +39,10 @@ class TrajectorySpec:
     def build(self):
         kw = dict(self.params)
         if self.kind == "survey_strips":
-            return SurveyStrips(**kw)
+            return SurveyStrips(SurveyParams(**kw))
         if self.kind == "file":
             return FileTrajectory(kw["path"])
-        raise ValueError(f"`trajectory.kind` must be survey_strips or file, got {self.kind!r}")
+        raise ValueError(f"`kind` must be survey_strips or file, got {self.kind!r}")
 
 
 @dataclass

@@ -11,7 +11,10 @@ References
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numba import njit
@@ -19,6 +22,7 @@ from scipy.optimize import brentq
 
 from ..base import earth
 from ..base.rotations import wrap_angle
+from ..formats.logs import HEIGHT_RANGE_M
 from .trajectory import GAUSS_NODES, GAUSS_WEIGHTS, Motion
 
 
@@ -85,6 +89,96 @@ def _hermite(t, tg, y, dy):
     return out
 
 
+CLIMB_RAMP_S = 10.0
+"""Duration of each of the two C2 ramps into and out of a climb (s)."""
+
+
+def _param(default, lo=None, hi=None, brackets="[]", unit="", at_most=None):
+    """A :class:`SurveyParams` field: its default, and the interval it must lie in (finite
+    always; ``lo``/``hi`` None for no bound; ``brackets`` "[]", "(]", "[)" or "()"), and
+    ``at_most``, a separate upper bound for values far beyond any flight (checked after the
+    interval, with its own message)."""
+    return field(default=default, metadata={"interval": (lo, hi, brackets), "unit": unit,
+                                            "at_most": at_most})
+
+
+def _requirement(lo, hi, brackets: str, unit: str) -> str:
+    """The words of an interval check: "must lie in (0, 60) deg", "must be positive", ..."""
+    if lo is not None and hi is not None:
+        return f"must lie in {brackets[0]}{lo:g}, {hi:g}{brackets[1]}{' ' + unit if unit else ''}"
+    if lo is not None:
+        if lo == 0:
+            return "must be positive" if brackets[0] == "(" else "must be non-negative"
+        return f"must be at least {lo:g}" if brackets[0] == "[" else f"must exceed {lo:g}"
+    return "must be finite"
+
+
+@dataclass(frozen=True)
+class SurveyParams:
+    """The parameters of a survey flight (:class:`SurveyStrips`), units in their names.
+
+    This is their one definition: the configuration schema ``trajectory.*`` is derived from
+    these fields and their defaults. Every value must be finite and within its physical range;
+    each field's interval (and ``at_most`` bound) is in its metadata and checked on
+    construction, which raises :class:`ValueError` naming the field (``"`speed_mps` must lie
+    in [50, 300] m/s, got 400"``; an infinite value: ``"must be finite"``). The heights
+    flown (``height_m``, and ``height_m + climb_m``) must lie in :data:`HEIGHT_RANGE_M`.
+    """
+
+    duration_s: float = _param(3600.0, 0, 48 * 3600, "(]", "s")  # flight time, at most 48 h
+    lat_deg: float = _param(30.5, -89, 89, "()", "deg")            # start position (WGS84)
+    lon_deg: float = _param(114.3, -180, 180, "[]", "deg")
+    height_m: float = _param(1000.0, *HEIGHT_RANGE_M, "[]", "m")   # above the ellipsoid
+    speed_mps: float = _param(70.0, 50, 300, "[]", "m/s")          # true airspeed, no wind
+    strip_length_m: float = _param(6000.0, 0, None, "()", "m", at_most=200e3)
+    strip_spacing_m: float = _param(400.0, 0, None, "()", "m", at_most=100e3)  # right of strip 1
+    n_strips: int = _param(6, 1, None, "[]", at_most=1000)
+    strip_heading_deg: float = _param(0.0, -360, 360, "[]", "deg")  # heading of strip 1
+    bank_deg: float = _param(25.0, 0, 60, "()", "deg")             # coordinated-turn bank
+    roll_time_s: float = _param(4.0, 0.5, 30, "[]", "s")           # roll-in / roll-out duration
+    lead_in_s: float = _param(60.0, 0, None, "[]", "s", at_most=48 * 3600)  # before strip 1
+    climb_m: float = _param(0.0)                                   # optional climb in the lead-in
+    climb_rate_mps: float = _param(3.0, 0, 20, "[)", "m/s")        # in (0, 20) m/s when climbing
+    pitch_trim_deg: float = _param(2.0, -5, 15, "()", "deg")       # pitch minus flight-path angle
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            integer = f.type in (int, "int")
+            number_type = numbers.Integral if integer else numbers.Real
+            if isinstance(value, bool) or not isinstance(value, number_type):
+                kind = "an integer" if integer else "a finite number"
+                raise ValueError(f"`{f.name}` must be {kind}, got {value!r}")
+            if math.isinf(value):
+                raise ValueError(f"`{f.name}` must be finite, got {value}")
+            lo, hi, brackets = f.metadata["interval"]
+            ok = not math.isnan(value)
+            if lo is not None:
+                ok = ok and (value >= lo if brackets[0] == "[" else value > lo)
+            if hi is not None:
+                ok = ok and (value <= hi if brackets[1] == "]" else value < hi)
+            if not ok:
+                requirement = _requirement(lo, hi, brackets, f.metadata["unit"])
+                raise ValueError(f"`{f.name}` {requirement}, got {value}")
+            top, unit = f.metadata["at_most"], f.metadata["unit"]
+            if top is not None and value > top:
+                raise ValueError(f"`{f.name}` must be at most {top:g}{' ' + unit if unit else ''}, "
+                                 f"got {value}")
+        if self.climb_m != 0:
+            if not 0 < self.climb_rate_mps < 20:
+                raise ValueError("`climb_rate_mps` must lie in (0, 20) m/s when `climb_m` is set, "
+                                 f"got {self.climb_rate_mps}")
+            if abs(self.climb_m) < CLIMB_RAMP_S * self.climb_rate_mps:
+                raise ValueError(f"`climb_m` must be at least {CLIMB_RAMP_S:g} s x `climb_rate_mps` = "
+                                 f"{CLIMB_RAMP_S * self.climb_rate_mps:g} m in magnitude (the climb "
+                                 f"needs its {CLIMB_RAMP_S:g} s ramps), got {self.climb_m}")
+            lo, hi = HEIGHT_RANGE_M
+            if not lo <= self.height_m + self.climb_m <= hi:
+                raise ValueError(f"`climb_m` takes the flight from {self.height_m:g} m to "
+                                 f"{self.height_m + self.climb_m:g} m, outside [{lo:g}, {hi:g}] m, "
+                                 f"got {self.climb_m}")
+
+
 class SurveyStrips:
     """Photogrammetric survey flight: parallel strips joined by coordinated banked turns.
 
@@ -97,55 +191,43 @@ class SurveyStrips:
     solved numerically so that the next strip lies on its line. Bank angle follows the
     coordinated-turn relation tan(roll) = V_h * heading_rate / g; pitch is the flight-path
     angle plus ``pitch_trim_deg``. Speed is ``speed_mps`` (true airspeed, no wind).
+
+    Parameters
+    ----------
+    params : SurveyParams, optional
+        The flight's parameters (default: ``SurveyParams()``).
+    start_time_s : float
+        Time of the first sample (s).
+    **overrides
+        Fields of :class:`SurveyParams` that replace those of ``params``, so that
+        ``SurveyStrips(duration_s=600.0)`` works; a bad value raises :class:`ValueError`
+        naming the field.
     """
 
-    def __init__(
-        self,
-        duration_s: float = 3600.0,
-        lat_deg: float = 30.5,
-        lon_deg: float = 114.3,
-        height_m: float = 1000.0,
-        speed_mps: float = 70.0,
-        strip_length_m: float = 6000.0,
-        strip_spacing_m: float = 400.0,
-        n_strips: int = 6,
-        strip_heading_deg: float = 0.0,
-        bank_deg: float = 25.0,
-        roll_time_s: float = 4.0,
-        lead_in_s: float = 60.0,
-        climb_m: float = 0.0,
-        climb_rate_mps: float = 3.0,
-        pitch_trim_deg: float = 2.0,
-        start_time_s: float = 0.0,
-    ):
-        if duration_s <= 0:
-            raise ValueError("`duration_s` must be positive")
-        if not 0 < bank_deg < 60:
-            raise ValueError("`bank_deg` must lie in (0, 60)")
-        if speed_mps <= 0 or strip_length_m <= 0 or n_strips < 1:
-            raise ValueError("`speed_mps`, `strip_length_m` and `n_strips` must be positive")
-        if climb_m != 0 and not 0 < climb_rate_mps < speed_mps:
-            raise ValueError("`climb_rate_mps` must lie in (0, speed_mps)")
+    def __init__(self, params: SurveyParams | None = None, /, *, start_time_s: float = 0.0, **overrides):
+        params = SurveyParams() if params is None else params
+        self.params = p = dataclasses.replace(params, **overrides) if overrides else params
+        duration_s, lat_deg, lon_deg, height_m = p.duration_s, p.lat_deg, p.lon_deg, p.height_m
+        strip_length_m, strip_spacing_m, n_strips = p.strip_length_m, p.strip_spacing_m, p.n_strips
+        climb_m, climb_rate_mps, lead_in_s = p.climb_m, p.climb_rate_mps, p.lead_in_s
         self.start_time = float(start_time_s)
         self.end_time = self.start_time + float(duration_s)
-        self.V = float(speed_mps)
+        self.V = float(p.speed_mps)
         self.lla0 = np.array([math.radians(lat_deg), math.radians(lon_deg), float(height_m)])
-        self.heading0 = math.radians(strip_heading_deg)
-        self.pitch_trim = math.radians(pitch_trim_deg)
+        self.heading0 = math.radians(p.strip_heading_deg)
+        self.pitch_trim = math.radians(p.pitch_trim_deg)
         g = float(earth.gravity(self.lla0[0], self.lla0[2]))
         self.g_turn = g
-        self.turn_rate = g * math.tan(math.radians(bank_deg)) / self.V
-        self.roll_time = float(roll_time_s)
+        self.turn_rate = g * math.tan(math.radians(p.bank_deg)) / self.V
+        self.roll_time = float(p.roll_time_s)
         t0 = self.start_time
 
         # Climb profile (vertical rate, up positive) during the lead-in.
         climb_pieces = [(1e-3, 0.0, 0.0)]
         if climb_m != 0:
             c = math.copysign(climb_rate_mps, climb_m)
-            ramp = 10.0
-            hold = abs(climb_m) / climb_rate_mps - ramp
-            if hold < 0:
-                raise ValueError("`climb_m` too small for `climb_rate_mps` (needs a 10 s ramp)")
+            ramp = CLIMB_RAMP_S
+            hold = abs(climb_m) / climb_rate_mps - ramp  # >= 0, checked by SurveyParams
             climb_pieces = [(ramp, 0.0, c), (hold, c, c), (ramp, c, 0.0)]
             lead_in_s = max(lead_in_s, hold + 2 * ramp + 10.0)
         climb_pieces.append((duration_s + 1.0, 0.0, 0.0))

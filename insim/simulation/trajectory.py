@@ -9,8 +9,9 @@ rates) at arbitrary times. Two are provided:
   Heading rate and climb rate are joined by C2 ramps, so acceleration and angular
   rate are continuous and every quantity is analytic except latitude and longitude, which are
   integrated by Gauss-Legendre quadrature to round-off level.
-* :class:`FileTrajectory`: a reference trajectory read from CSV, interpolated by quintic
-  splines (velocity and acceleration are the derivatives of the position spline).
+* :class:`FileTrajectory`: a reference trajectory read from a reference-table file (KF-GINS
+  text or CSV, :mod:`insim.formats.logs`), interpolated by quintic splines (velocity and
+  acceleration are the derivatives of the position spline).
 
 :func:`exact_imu` integrates the true angular rate ``omega_ib_b`` and specific force ``f_ib_b``
 over each IMU interval by Gauss-Legendre quadrature, giving the increments an ideal IMU would
@@ -31,7 +32,8 @@ import numpy as np
 from numba import njit
 
 from ..base import earth
-from ..base.rotations import wrap_angle
+from ..base.rotations import euler_to_dcm_into, wrap_angle
+from ..formats.logs import HEIGHT_RANGE_M, DataError, read_reference, record_line
 
 GAUSS_NODES, GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(3)
 
@@ -65,56 +67,117 @@ class Truth:
     time : (n + 1,) s.
     lla, vel_n, rph : (n + 1, 3) as in :class:`Motion`.
     dtheta, dv : (n, 3) exact angular (rad) and velocity (m/s) increments in body axes over
-        the interval ending at ``time[k + 1]``.
+        the interval ending at ``time[k + 1]`` (None for a recorded reference).
     """
 
     time: np.ndarray
     lla: np.ndarray
     vel_n: np.ndarray
     rph: np.ndarray
-    dtheta: np.ndarray
-    dv: np.ndarray
+    dtheta: np.ndarray | None
+    dv: np.ndarray | None
 
     @property
     def dt(self) -> float:
         return float(self.time[1] - self.time[0])
 
 
-TRAJECTORY_COLUMNS = (
-    "time_s", "lat_deg", "lon_deg", "height_m", "vel_n_mps", "vel_e_mps", "vel_d_mps",
-    "roll_deg", "pitch_deg", "heading_deg",
-)
-
-
 class FileTrajectory:
-    """Reference trajectory from a CSV file with the header of ``TRAJECTORY_COLUMNS``.
+    """Reference trajectory from a reference-table file (:func:`insim.formats.logs.read_reference`).
+
+    The file is the ``reference`` table of :mod:`insim.formats.logs` (columns ``week, time_s,
+    lat_deg, lon_deg, height_m, vel_n_mps, vel_e_mps, vel_d_mps, roll_deg, pitch_deg,
+    heading_deg``), in the KF-GINS text format or, for a name ending in ``.csv``, as CSV with
+    those column names in the header: the format replays read and ``insim experiment=export``
+    writes. Times are ``time_s`` (continued across a GPS week change).
 
     Position (lat, lon, h) and unwrapped Euler angles are interpolated by quintic splines;
     velocity and acceleration are the spline's derivatives mapped to NED, so they are
     consistent with position. The file's velocity columns are checked against the spline
-    (a mismatch above ``vel_tolerance_mps`` RMS is reported as an error: the file is
-    inconsistent or too coarse). Samples must be at 10 Hz or faster.
+    (a mismatch above ``vel_tolerance_mps`` RMS is reported as an error naming the worst
+    line: the file is inconsistent or too coarse). Samples must be at 10 Hz or faster (to
+    the file's microsecond print precision). The flight must be physical: latitudes within
+    +-89 deg, heights within :data:`insim.formats.logs.HEIGHT_RANGE_M`, and the fitted
+    splines' attitude rates at most :attr:`MAX_RATE_DEG_S` and accelerations at most
+    :attr:`MAX_ACCEL_MPS2`, at the samples and halfway between them (a spike in one sample
+    or a wrapped angle shows there). Every error is a one-line
+    :class:`insim.formats.logs.DataError` (a ``ValueError``) naming the file and line.
+
+    Parameters
+    ----------
+    path : the reference file.
+    vel_tolerance_mps : largest accepted RMS (m/s) of file velocity minus spline velocity.
     """
+
+    MIN_SAMPLES = 6  # a quintic spline needs six
+    MAX_INTERVAL_S = 0.1 + 1e-6  # 10 Hz, to the microsecond precision of the files
+    MAX_LAT_DEG = 89.0  # the NED mechanization is singular at the poles
+    MAX_RATE_DEG_S = 400.0  # roll rate of an aerobatic aircraft
+    MAX_ACCEL_MPS2 = 100.0  # about 10 g
 
     def __init__(self, path: str | Path, vel_tolerance_mps: float = 0.5):
         from scipy.interpolate import make_interp_spline
 
         path = Path(path)
-        data = read_trajectory_csv(path)
-        t = data[:, 0]
+        if not path.is_file():
+            raise DataError(f"{path}: no such trajectory file")
+        ref = read_reference(path)
+        t = ref.time
+        if len(t) < self.MIN_SAMPLES:
+            raise DataError(f"{path}: needs at least {self.MIN_SAMPLES} records, has {len(t)}")
+        dt = np.diff(t)
+        if dt.max() > self.MAX_INTERVAL_S:
+            k = int(np.argmax(dt))
+            raise DataError(f"{path}:{record_line(path, k + 1)}: gap of {dt[k]:.3f} s "
+                            f"(samples must be 10 Hz or faster)")
+        self._check_position(path, ref.lla)
         self.start_time, self.end_time = float(t[0]), float(t[-1])
-        lat, lon = np.radians(data[:, 1]), np.unwrap(np.radians(data[:, 2]))
-        rph = np.radians(data[:, 7:10])
+        lat, lon = ref.lla[:, 0], np.unwrap(ref.lla[:, 1])
+        rph = ref.rph.copy()
         rph[:, 2] = np.unwrap(rph[:, 2])
-        self._pos = make_interp_spline(t, np.column_stack([lat, lon, data[:, 3]]), k=5)
+        self._pos = make_interp_spline(t, np.column_stack([lat, lon, ref.lla[:, 2]]), k=5)
         self._att = make_interp_spline(t, rph, k=5)
-        mid = self.motion(t)
-        err = np.sqrt(np.mean(np.sum((mid.vel_n - data[:, 4:7]) ** 2, axis=1)))
-        if not err <= vel_tolerance_mps:
-            raise ValueError(
-                f"{path}: velocity columns disagree with the position by {err:.3f} m/s RMS "
-                f"(tolerance {vel_tolerance_mps} m/s)"
+        at_samples = self.motion(t)
+        mismatch = np.linalg.norm(at_samples.vel_n - ref.vel_n, axis=1)
+        rms = float(np.sqrt(np.mean(mismatch**2)))
+        if not rms <= vel_tolerance_mps:
+            k = int(np.argmax(mismatch))
+            raise DataError(
+                f"{path}:{record_line(path, k)}: velocity columns disagree with the position by "
+                f"{rms:.3f} m/s RMS, {mismatch[k]:.3f} m/s here (tolerance {vel_tolerance_mps} m/s)"
             )
+        self._check_dynamics(path, at_samples, self.motion((t[:-1] + t[1:]) / 2))
+
+    def _check_position(self, path: Path, lla: np.ndarray) -> None:
+        """Latitudes and heights of the file's records within the physical ranges."""
+        lo, hi = HEIGHT_RANGE_M
+        bad = np.flatnonzero(np.abs(np.degrees(lla[:, 0])) >= self.MAX_LAT_DEG)
+        if bad.size:
+            k = int(bad[0])
+            raise DataError(f"{path}:{record_line(path, k)}: latitude {np.degrees(lla[k, 0]):.6f} deg "
+                            f"(must lie in (-{self.MAX_LAT_DEG:g}, {self.MAX_LAT_DEG:g}) deg)")
+        bad = np.flatnonzero((lla[:, 2] < lo) | (lla[:, 2] > hi))
+        if bad.size:
+            k = int(bad[0])
+            raise DataError(f"{path}:{record_line(path, k)}: height {lla[k, 2]:g} m (must lie in "
+                            f"[{lo:g}, {hi:g}] m, within the atmosphere)")
+
+    def _check_dynamics(self, path: Path, at_samples: Motion, halfway: Motion) -> None:
+        """Attitude rates and accelerations of the splines at the samples (record k) and
+        halfway after them (between records k and k + 1) within the physical bounds."""
+        for what, top, unit, values in (
+                ("attitude rate", self.MAX_RATE_DEG_S, "deg/s",
+                 lambda m: np.degrees(np.abs(m.rph_rate).max(axis=1))),
+                ("acceleration", self.MAX_ACCEL_MPS2, "m/s^2",
+                 lambda m: np.linalg.norm(m.acc_n, axis=1))):
+            a, b = values(at_samples), values(halfway)
+            worst = np.maximum(a[:-1], b)
+            worst = np.append(worst, a[-1])
+            k = int(np.argmax(worst))
+            if not worst[k] <= top:
+                raise DataError(f"{path}:{record_line(path, k)}: {what} of the fitted flight reaches "
+                                f"{worst[k]:.4g} {unit} here (at most {top:g} {unit}; a spike in one "
+                                "record, or an angle that wraps?)")
 
     def motion(self, t) -> Motion:
         t = np.asarray(t, dtype=float)
@@ -141,52 +204,6 @@ class FileTrajectory:
         return Motion(p, vel, acc, rph, self._att(t, 1))
 
 
-def read_trajectory_csv(path: Path) -> np.ndarray:
-    """Read and check a reference-trajectory CSV; errors name the file and line."""
-    if not path.is_file():
-        raise ValueError(f"{path}: no such trajectory file")
-    with path.open() as f:
-        header = [h.strip() for h in f.readline().strip().split(",")]
-        if header != list(TRAJECTORY_COLUMNS):
-            raise ValueError(
-                f"{path}:1: header must be {','.join(TRAJECTORY_COLUMNS)}, got {','.join(header)}"
-            )
-        rows = []
-        for lineno, line in enumerate(f, start=2):
-            if not line.strip():
-                continue
-            parts = line.split(",")
-            try:
-                values = [float(x) for x in parts]
-            except ValueError:
-                raise ValueError(f"{path}:{lineno}: not a number in {line.strip()!r}") from None
-            if len(values) != len(TRAJECTORY_COLUMNS) or not np.all(np.isfinite(values)):
-                raise ValueError(
-                    f"{path}:{lineno}: expected {len(TRAJECTORY_COLUMNS)} finite values"
-                )
-            rows.append(values)
-    data = np.array(rows)
-    if len(data) < 6:
-        raise ValueError(f"{path}: needs at least 6 samples, has {len(data)}")
-    dt = np.diff(data[:, 0])
-    bad = np.flatnonzero(dt <= 0)
-    if bad.size:
-        raise ValueError(f"{path}:{bad[0] + 3}: time does not increase")
-    if dt.max() > 0.1 + 1e-9:
-        k = int(np.argmax(dt))
-        raise ValueError(f"{path}:{k + 3}: gap of {dt[k]:.3f} s (samples must be 10 Hz or faster)")
-    return data
-
-
-def write_trajectory_csv(path: Path, time, lla, vel_n, rph) -> None:
-    """Write a reference trajectory CSV (the format :class:`FileTrajectory` reads)."""
-    arr = np.column_stack(
-        [time, np.degrees(lla[:, 0]), np.degrees(lla[:, 1]), lla[:, 2], vel_n, np.degrees(rph)]
-    )
-    np.savetxt(path, arr, delimiter=",", header=",".join(TRAJECTORY_COLUMNS), comments="",
-               fmt=["%.6f", "%.12f", "%.12f", "%.6f"] + ["%.8f"] * 3 + ["%.10f"] * 3)
-
-
 def body_rates(m: Motion):
     """True ``omega_ib_b`` (n, 3) in rad/s and ``f_ib_b`` (n, 3) in m/s^2 of a Motion [1]_.
 
@@ -203,32 +220,33 @@ def body_rates(m: Motion):
 
 @njit(cache=True)
 def _body_rates(lla, vel, acc, rph, rate, omega, f):
+    """The kernel of :func:`body_rates`: rows (n, 3) in, ``omega`` and ``f`` (n, 3) written.
+
+    ``omega_nb_b = (dphi - dpsi sin(theta), dtheta cos(phi) + dpsi cos(theta) sin(phi),
+    -dtheta sin(phi) + dpsi cos(theta) cos(phi))`` for Euler angles (phi, theta, psi) [1]_.
+    """
+    C = np.empty((3, 3))
     for k in range(lla.shape[0]):
         lat, h = lla[k, 0], lla[k, 2]
-        sl, cl = math.sin(lat), math.cos(lat)
-        R_M, R_N = earth.meridian_radius(lat), earth.prime_vertical_radius(lat)
         vn, ve, vd = vel[k, 0], vel[k, 1], vel[k, 2]
-        wie = (earth.OMEGA_E * cl, 0.0, -earth.OMEGA_E * sl)
-        wen = (ve / (R_N + h), -vn / (R_M + h), -ve * sl / cl / (R_N + h))
+        wie = earth.earth_rate(lat)
+        wen = earth.transport_rate(lat, h, vn, ve)
         win = (wie[0] + wen[0], wie[1] + wen[1], wie[2] + wen[2])
         a = (2 * wie[0] + wen[0], 2 * wie[1] + wen[1], 2 * wie[2] + wen[2])
         fn0 = acc[k, 0] + a[1] * vd - a[2] * ve
         fn1 = acc[k, 1] + a[2] * vn - a[0] * vd
         fn2 = acc[k, 2] + a[0] * ve - a[1] * vn - earth.gravity(lat, h)
+        euler_to_dcm_into(rph[k, 0], rph[k, 1], rph[k, 2], C)
         sr, cr = math.sin(rph[k, 0]), math.cos(rph[k, 0])
         sp, cp = math.sin(rph[k, 1]), math.cos(rph[k, 1])
-        sh, ch = math.sin(rph[k, 2]), math.cos(rph[k, 2])
-        # C_bn columns; C_nb = C_bn^T, so (C_nb x)_i = sum_j C_bn[j, i] x_j
-        c00, c01, c02 = cp * ch, -cr * sh + sr * sp * ch, sr * sh + cr * sp * ch
-        c10, c11, c12 = cp * sh, cr * ch + sr * sp * sh, -sr * ch + cr * sp * sh
-        c20, c21, c22 = -sp, sr * cp, cr * cp
         dr, dp, dy = rate[k, 0], rate[k, 1], rate[k, 2]
-        omega[k, 0] = dr - dy * sp + c00 * win[0] + c10 * win[1] + c20 * win[2]
-        omega[k, 1] = dp * cr + dy * cp * sr + c01 * win[0] + c11 * win[1] + c21 * win[2]
-        omega[k, 2] = -dp * sr + dy * cp * cr + c02 * win[0] + c12 * win[1] + c22 * win[2]
-        f[k, 0] = c00 * fn0 + c10 * fn1 + c20 * fn2
-        f[k, 1] = c01 * fn0 + c11 * fn1 + c21 * fn2
-        f[k, 2] = c02 * fn0 + c12 * fn1 + c22 * fn2
+        # C_nb = C_bn^T, so (C_nb x)_i = sum_j C_bn[j, i] x_j
+        omega[k, 0] = dr - dy * sp + C[0, 0] * win[0] + C[1, 0] * win[1] + C[2, 0] * win[2]
+        omega[k, 1] = dp * cr + dy * cp * sr + C[0, 1] * win[0] + C[1, 1] * win[1] + C[2, 1] * win[2]
+        omega[k, 2] = -dp * sr + dy * cp * cr + C[0, 2] * win[0] + C[1, 2] * win[1] + C[2, 2] * win[2]
+        f[k, 0] = C[0, 0] * fn0 + C[1, 0] * fn1 + C[2, 0] * fn2
+        f[k, 1] = C[0, 1] * fn0 + C[1, 1] * fn1 + C[2, 1] * fn2
+        f[k, 2] = C[0, 2] * fn0 + C[1, 2] * fn1 + C[2, 2] * fn2
 
 
 def exact_imu(trajectory, rate_hz: float, start_time: float | None = None,

@@ -4,10 +4,7 @@
 # arm, the filter's initial state). Takes every scenario override (imu=, gnss=, trajectory.*).
 #   insim experiment=export
 #   insim experiment=export export.format=csv trajectory.duration_s=1800
+# Keys and defaults: export.run: 0, export.format: text (or csv), export.reference_rate_hz: 10.
 kind: export
 name: export
 seeds: 1
-export:
-  run: 0
-  format: text
-  reference_rate_hz: 10

@@ -5,6 +5,8 @@
 # NIS, innovations and residuals always.
 #   insim experiment=replay data.imu=imu.txt data.gnss=gnss.txt data.reference=ref.txt
 #   insim experiment=replay data.scenario=outputs/export/<time>/scenario.yaml   # an insim export
+# Keys (all null by default): data.imu, data.gnss, data.reference, data.scenario,
+# data.start_s, data.end_s, data.init.
 kind: replay
 name: replay
 seeds: 1
@@ -12,11 +14,3 @@ figure_runs: 1
 compare: [[m12, m6], [m15, m12]]
 metrics:
   skip_s: 0
-data:
-  imu: null
-  gnss: null
-  reference: null
-  scenario: null
-  start_s: null
-  end_s: null
-  init: null

@@ -1,6 +1,6 @@
 # Consumer/industrial MEMS IMU; values typical of Groves (2013), Table 4.1 (gyro bias
-# 10-1000 deg/h, accelerometer bias 1-10 milli-g), our assumptions.
-rate_hz: 250
+# 10-1000 deg/h, accelerometer bias 1-10 milli-g), our assumptions. Keys not set are 0
+# (misalign_arcsec, quantum_*); rate_hz is 250.
 gyro:
   bias_deg_per_h: 10
   rw_deg_per_h_per_sqrt_h: 1
@@ -8,8 +8,6 @@ gyro:
   gm_tau_s: 300
   scale_ppm: 1000
   arw_deg_per_sqrt_h: 0.2
-  misalign_arcsec: 0
-  quantum_arcsec: 0
 accel:
   bias_micro_g: 2000
   rw_micro_g_per_sqrt_h: 100
@@ -17,5 +15,3 @@ accel:
   gm_tau_s: 300
   scale_ppm: 1000
   vrw_m_per_s_per_sqrt_h: 0.1
-  misalign_arcsec: 0
-  quantum_m_per_s: 0

@@ -2,7 +2,8 @@
 # accelerometer bias ~100 micro-g (PAPER.md, "The question"); scale factors of a few hundred
 # ppm (residual after factory calibration). Noise densities, random walks and the Gauss-Markov
 # part are our assumptions within the tactical range of Groves (2013), sec. 4.4 and Table 4.1.
-rate_hz: 250
+# Keys not set are 0 (the schema's defaults): gm_sd_micro_g, quantum_*, and misalign_arcsec
+# (no model estimates it; set it to study the effect). rate_hz is 250.
 gyro:
   bias_deg_per_h: 0.1            # turn-on bias (random constant), sd per axis
   rw_deg_per_h_per_sqrt_h: 0.01  # rate random walk
@@ -10,14 +11,9 @@ gyro:
   gm_tau_s: 600
   scale_ppm: 300
   arw_deg_per_sqrt_h: 0.02       # angle random walk
-  misalign_arcsec: 0             # no model estimates it; set it to study the effect
-  quantum_arcsec: 0
 accel:
   bias_micro_g: 100
   rw_micro_g_per_sqrt_h: 10
-  gm_sd_micro_g: 0
   gm_tau_s: 600
   scale_ppm: 300
   vrw_m_per_s_per_sqrt_h: 0.03   # velocity random walk
-  misalign_arcsec: 0
-  quantum_m_per_s: 0

@@ -1,0 +1,506 @@
+"""The configuration groups: each group's schema, and beside it the validator of that group.
+
+A schema (``*Conf``) gives every key of its group of ``conf/`` its type and default
+(datasheet units, as in the YAML files); the function after it checks a typed node of the
+group and builds its library object. Ranges of values that become library objects (survey
+flight, IMU datasheet, GNSS) are checked once, by the library's constructors, and
+:func:`library_object` turns their :class:`ValueError` ("`speed_mps` must lie in ...") into a
+:class:`ConfigError` naming the key ("`trajectory.speed_mps`: must lie in ..."). Keys
+without a library object (IMU rate, initial-error sigmas, rates of the filter and of an
+export) are checked here, against the bounds in this module. Every float must be finite and
+every value within a physical range (:func:`bounded`); a key whose value may be null says so
+in its type (``float | None``) or, for a key typed ``Any``, in its field's metadata
+(``metadata={"value": ...}``, read by the tests that feed every key bad values). Rules between
+groups are applied by :func:`insim.experiments.config.validate`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+import re
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, make_dataclass
+from typing import Any, NoReturn, TypeVar
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from ..base import units
+from ..base.sensors import DATASHEET_KEYS, ImuSpec, SensorSpec, sensor_from_datasheet
+from ..formats import logs
+from ..navigation import error_state
+from ..simulation.gnss import GnssSpec
+from ..simulation.scenario import TrajectorySpec
+from ..simulation.survey import SurveyParams
+
+T = TypeVar("T")
+
+
+# --- errors -----------------------------------------------------------------------------
+class ConfigError(ValueError):
+    """A configuration problem; ``str()`` is one line naming the key."""
+
+
+def fail(key: str, message: str) -> NoReturn:
+    """Raise a :class:`ConfigError` "`key`: message"."""
+    raise ConfigError(f"`{key}`: {message}")
+
+
+def check(condition: bool, key: str, message: str) -> None:
+    """Raise a :class:`ConfigError` "`key`: message" unless ``condition``."""
+    if not condition:
+        fail(key, message)
+
+
+def finite(value) -> bool:
+    """Whether ``value`` is a finite real number (not a bool)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def shown(value) -> str:
+    """A value as a message shows it: numbers as they print (``1e+300``), the rest as repr."""
+    return str(value) if isinstance(value, numbers.Real) and not isinstance(value, bool) else repr(value)
+
+
+def bounded(key: str, value, lo: float, hi: float, unit: str = "", lo_open: bool = False) -> None:
+    """Raise a :class:`ConfigError` unless ``value`` is a finite number (not a bool) in
+    [lo, hi], or (lo, hi] with ``lo_open``: "`key`: must lie in [lo, hi] unit, got value"."""
+    ok = finite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    check(ok, key, f"must lie in {'(' if lo_open else '['}{lo:g}, {hi:g}]{' ' + unit if unit else ''}, "
+                   f"got {shown(value)}")
+
+
+def value_kind(kind: str, **details) -> dict:
+    """Field metadata saying what a key typed ``Any`` holds (for readers of the schema, such as
+    the tests that feed every numeric key bad values): ``kind`` is ``number`` (with
+    ``null=True``: or null), ``bool``, ``vector`` (``length`` numbers), ``pairs`` (a list of
+    [start, end] pairs) or ``record`` (a mapping of the numbers ``keys``, or null)."""
+    return {"value": {"kind": kind, **details}}
+
+
+def plain(node) -> Any:
+    """An OmegaConf node as plain Python data (dicts, lists, values)."""
+    return OmegaConf.to_container(node)
+
+
+def describe(error: BaseException) -> str:
+    """One line for an error of OmegaConf, or of Hydra composing a configuration (whose cause
+    is OmegaConf's): "`key`: message" when the error names a key, else the message."""
+    cause: BaseException | None = error
+    while cause is not None:
+        key = getattr(cause, "full_key", None)
+        if key:
+            return f"`{key}`: {str(cause).splitlines()[0]}"
+        cause = cause.__cause__
+    return " ".join(str(error).split())[:400]
+
+
+_LIBRARY_MESSAGE = re.compile(r"`(?P<name>(?P<base>[^`\[]+)(?P<index>\[\d+\])?)` (?P<text>.*)", re.S)
+
+
+def library_object(prefix: str, build: Callable[[], T], keys: Mapping[str, str] | None = None,
+                   shown: Mapping[str, Any] | None = None) -> T:
+    """Call the library constructor ``build``; re-raise its ValueError as a ConfigError.
+
+    The library's message starts with the parameter's name in backticks ("`name` must ...").
+    The key named instead is ``keys[name]``, else ``keys[base] + index`` for ``base[i]``, else
+    ``prefix.name``. When the message ends in ", got <value>" and ``shown`` has the key, the
+    value shown is ``shown[key]``: the configuration's value in its own units, not the
+    library's SI value.
+    """
+    try:
+        return build()
+    except ValueError as e:
+        message = " ".join(str(e).split())
+        m = _LIBRARY_MESSAGE.fullmatch(message)
+        if m is None:
+            fail(prefix, message)
+        keys = keys or {}
+        name, base, index = m["name"], m["base"], m["index"] or ""
+        if name in keys:
+            key = keys[name]
+        elif base in keys:
+            key = keys[base] + index
+        else:
+            key = f"{prefix}.{name}"
+        text = m["text"]
+        if shown and key in shown and isinstance(shown[key], numbers.Real) and ", got " in text:
+            text = f"{text.rpartition(', got ')[0]}, got {shown[key]}"
+        raise ConfigError(f"`{key}`: {text}") from None
+
+
+# --- trajectory -------------------------------------------------------------------------
+TRAJECTORY_KINDS = ("survey_strips", "file")
+
+_SURVEY_TYPES = typing.get_type_hints(SurveyParams)
+TrajectoryConf = make_dataclass(
+    "TrajectoryConf",
+    [("kind", str, field(default="survey_strips"))]
+    + [(f.name, _SURVEY_TYPES[f.name], field(default=f.default)) for f in fields(SurveyParams)]
+    + [("path", str | None, field(default=None))],
+    namespace={"__doc__": "``trajectory``: ``kind``, the survey flight's parameters (derived from "
+                          ":class:`~insim.simulation.survey.SurveyParams`, their one definition) "
+                          "and the CSV ``path`` of ``kind: file``."},
+)
+
+
+def trajectory_spec(t) -> TrajectorySpec:
+    """Check ``trajectory`` and describe it as a :class:`TrajectorySpec`. The survey
+    parameters are checked for ``kind: file`` too (they are unused there)."""
+    check(t.kind in TRAJECTORY_KINDS, "trajectory.kind",
+          f"must be {' or '.join(TRAJECTORY_KINDS)}, got {t.kind!r}")
+    survey = {f.name: t[f.name] for f in fields(SurveyParams)}
+    library_object("trajectory", lambda: SurveyParams(**survey))
+    if t.kind == "file":
+        check(bool(t.path), "trajectory.path", "is required with trajectory=file")
+        return TrajectorySpec("file", (("path", str(t.path)),))
+    return TrajectorySpec("survey_strips", tuple(sorted(survey.items())))
+
+
+# --- imu --------------------------------------------------------------------------------
+def _sensor_schema(kind: str):
+    """Schema of a triad's datasheet keys, derived from :data:`DATASHEET_KEYS`; the defaults
+    are :class:`SensorSpec`'s (no errors, ``gm_tau_s`` 3600 s)."""
+    si_default = dataclasses.asdict(SensorSpec())
+    return make_dataclass(f"{kind.capitalize()}Conf",
+                          [(k, float, field(default=si_default[si] / u))
+                           for si, (k, u) in DATASHEET_KEYS[kind].items()])
+
+
+GyroConf = _sensor_schema("gyro")
+AccelConf = _sensor_schema("accel")
+IMU_RATE_HZ = (50, 2000)
+
+
+@dataclass
+class ImuConf:
+    """``imu``: sample rate and datasheet of the IMU (the truth; default: no errors)."""
+
+    rate_hz: float = 250.0
+    # (a schema made by make_dataclass is a variable to a type checker, a type to OmegaConf)
+    gyro: GyroConf = field(default_factory=GyroConf)  # type: ignore[valid-type]
+    accel: AccelConf = field(default_factory=AccelConf)  # type: ignore[valid-type]
+
+
+def _sensor(kind: str, values: dict, key_of: Callable[[str], str]) -> SensorSpec:
+    """A triad's SensorSpec from datasheet ``values``; errors name the key ``key_of(datasheet key)``
+    and show the datasheet value."""
+    keys = {}
+    for si, (k, _) in DATASHEET_KEYS[kind].items():
+        keys[si] = keys[k] = key_of(k)
+    shown = {key_of(k): v for k, v in values.items()}
+    return library_object(f"imu.{kind}", lambda: sensor_from_datasheet(kind, values), keys, shown)
+
+
+def imu_spec(imu) -> ImuSpec:
+    """Check ``imu`` and build the true IMU's :class:`ImuSpec` (SI)."""
+    lo, hi = IMU_RATE_HZ
+    check(finite(imu.rate_hz) and lo <= imu.rate_hz <= hi, "imu.rate_hz",
+          f"must lie in [{lo}, {hi}] Hz, got {imu.rate_hz}")
+    return ImuSpec(*(_sensor(kind, dict(imu[kind]), f"imu.{kind}.{{}}".format) for kind in ("gyro", "accel")))
+
+
+# --- tuning -----------------------------------------------------------------------------
+def _tuning_schema(kind: str):
+    """The datasheet keys of a triad, all None (= the imu value). Typed Any, not float, so a
+    value is stored as written (60 stays 60) and run fingerprints stay what they were; the
+    library checks that it is a finite number."""
+    return make_dataclass(f"{kind.capitalize()}TuningConf",
+                          [(k, Any, field(default=None, metadata=value_kind("number", null=True)))
+                           for k, _ in DATASHEET_KEYS[kind].values()])
+
+
+GyroTuningConf = _tuning_schema("gyro")
+AccelTuningConf = _tuning_schema("accel")
+
+
+@dataclass
+class TuningConf:
+    """``tuning``: the IMU spec the filter is tuned with is ``imu`` with every non-null value
+    here instead (all null: tuned to the truth)."""
+
+    gyro: GyroTuningConf = field(default_factory=GyroTuningConf)  # type: ignore[valid-type]
+    accel: AccelTuningConf = field(default_factory=AccelTuningConf)  # type: ignore[valid-type]
+
+
+def tuning_spec(tuning, imu) -> ImuSpec:
+    """The filter's :class:`ImuSpec`: ``imu`` with the overrides of ``tuning``."""
+    triads = []
+    for kind in ("gyro", "accel"):
+        overrides = {k: v for k, v in dict(tuning[kind]).items() if v is not None}
+
+        def key_of(k, kind=kind, overrides=overrides):
+            return f"tuning.{kind}.{k}" if k in overrides else f"imu.{kind}.{k}"
+
+        triads.append(_sensor(kind, {**dict(imu[kind]), **overrides}, key_of))
+    return ImuSpec(*triads)
+
+
+# --- gnss -------------------------------------------------------------------------------
+@dataclass
+class GnssConf:
+    """``gnss``: antenna-position measurements (default: preset ``ppk``)."""
+
+    rate_hz: float = 1.0
+    sd_n_m: float = 0.03
+    sd_e_m: float = 0.03
+    sd_d_m: float = 0.05
+    gm_sd_n_m: float = 0.0
+    gm_sd_e_m: float = 0.0
+    gm_sd_d_m: float = 0.0
+    gm_tau_s: float = 300.0
+    lever_arm_m: list = field(default_factory=lambda: [0.3, 0.1, -1.2],
+                              metadata=value_kind("vector", length=3))
+    lever_arm_sd_m: float = 0.02
+    outages: list = field(default_factory=list, metadata=value_kind("pairs"))
+    offset_s: float = 0.0
+
+
+LEVER_ARM_SD_M = (0.0, 10.0)
+"""Range of ``gnss.lever_arm_sd_m`` (the sd of the true lever arm about the nominal), m."""
+
+
+_GNSS_KEYS = {
+    **{f"sd_ned[{i}]": f"gnss.sd_{axis}_m" for i, axis in enumerate("ned")},
+    **{f"gm_sd_ned[{i}]": f"gnss.gm_sd_{axis}_m" for i, axis in enumerate("ned")},
+    "lever_arm_b": "gnss.lever_arm_m",
+}
+"""Config key of each :class:`GnssSpec` parameter whose name differs."""
+
+
+def gnss_spec(g) -> GnssSpec:
+    """Check ``gnss`` and build its :class:`GnssSpec` (``lever_arm_sd_m`` is checked here: it
+    goes to the scenario, not the spec)."""
+    spec = library_object("gnss", lambda: GnssSpec(
+        rate_hz=float(g.rate_hz), sd_ned=(g.sd_n_m, g.sd_e_m, g.sd_d_m),
+        gm_sd_ned=(g.gm_sd_n_m, g.gm_sd_e_m, g.gm_sd_d_m), gm_tau_s=g.gm_tau_s,
+        lever_arm_b=plain(g.lever_arm_m), outages=plain(g.outages),
+        offset_s=g.offset_s), _GNSS_KEYS)
+    check(finite(g.lever_arm_sd_m) and g.lever_arm_sd_m >= 0, "gnss.lever_arm_sd_m",
+          f"must be finite and non-negative, got {g.lever_arm_sd_m}")
+    bounded("gnss.lever_arm_sd_m", g.lever_arm_sd_m, *LEVER_ARM_SD_M, "m")
+    return spec
+
+
+# --- initial errors, filter, metrics ------------------------------------------------------
+@dataclass
+class InitConf:
+    """``init``: sd of the initial navigation errors (the truth is perturbed; P0 matches)."""
+
+    pos_sd_m: float = 0.1
+    vel_sd_mps: float = 0.05
+    roll_pitch_sd_deg: float = 0.01
+    heading_sd_deg: float = 0.05
+
+
+@dataclass
+class FilterConf:
+    """``filter``: covariance propagation rate (and at every update)."""
+
+    cov_rate_hz: float = 10.0
+
+
+@dataclass
+class MetricsConf:
+    """``metrics``: RMS and mean NEES over the records after ``skip_s``;
+    ``exclude_inconsistent`` leaves the runs whose consistency verdict is "inconsistent" out
+    of the means (they are kept, and counted, by default)."""
+
+    skip_s: float = 300.0
+    exclude_inconsistent: Any = field(default=False, metadata=value_kind("bool"))  # true or false
+
+
+INIT_SD_MAX = {"pos_sd_m": (1000.0, "m"), "vel_sd_mps": (100.0, "m/s"), "roll_pitch_sd_deg": (10.0, "deg"),
+               "heading_sd_deg": (90.0, "deg")}
+"""Largest initial-error sd of each ``init`` key: the error-state filter linearises about
+small attitude errors, and a kilometre of position error is no longer an aided survey."""
+MAX_SKIP_S = 48 * 3600.0
+"""Largest ``metrics.skip_s`` (the longest survey flight), s."""
+
+
+def nav_sd(init) -> tuple:
+    """Check ``init``; the (9,) sd of the initial position, velocity and attitude errors (SI)."""
+    for k, v in init.items():
+        check(finite(v) and v >= 0, f"init.{k}", f"must be finite and non-negative, got {shown(v)}")
+        top, unit = INIT_SD_MAX[k]
+        check(v <= top, f"init.{k}", f"must be at most {top:g} {unit}, got {v}")
+    rp, hd = init.roll_pitch_sd_deg * units.DEG, init.heading_sd_deg * units.DEG
+    return (init.pos_sd_m,) * 3 + (init.vel_sd_mps,) * 3 + (rp, rp, hd)
+
+
+def check_filter(f) -> None:
+    """Check ``filter`` (its bound by ``imu.rate_hz`` is a rule between groups)."""
+    check(finite(f.cov_rate_hz) and f.cov_rate_hz > 0, "filter.cov_rate_hz",
+          f"must be finite and positive, got {f.cov_rate_hz}")
+    bounded("filter.cov_rate_hz", f.cov_rate_hz, 0, IMU_RATE_HZ[1], "Hz", lo_open=True)
+
+
+def check_metrics(m) -> None:
+    """Check ``metrics`` (its bound by the flight's or log's span is a rule between groups)."""
+    check(finite(m.skip_s) and m.skip_s >= 0, "metrics.skip_s",
+          f"must be finite and non-negative, got {m.skip_s}")
+    bounded("metrics.skip_s", m.skip_s, 0, MAX_SKIP_S, "s")
+    check(isinstance(m.exclude_inconsistent, bool), "metrics.exclude_inconsistent",
+          f"must be true or false, got {m.exclude_inconsistent!r}")
+
+
+# --- models and compare (keys of the root schema) ------------------------------------------
+def filter_models(names, library: dict, tuning: ImuSpec, nav_sd: tuple, lever_arm_sd: float) -> dict:
+    """Check ``models`` against the library ``model`` and build each FilterModel."""
+    check(len(names) >= 1, "models", "must name at least one model")
+    check(len(set(names)) == len(names), "models", "lists a model twice")
+    models = {}
+    for name in names:
+        check(name in library, "models", f"unknown model {name!r}; defined: {', '.join(library)}")
+        try:
+            models[name] = error_state.build_model(
+                name, [tuple(b) for b in library[name]], tuning, nav_sd, lever_arm_sd)
+        except (TypeError, ValueError) as e:
+            fail(f"model.{name}", str(e))
+    return models
+
+
+def comparisons(compare, models: dict, library: dict) -> list:
+    """Check ``compare``; the pairs of models that both run (pairs of library models that do
+    not run are dropped)."""
+    pairs = []
+    for i, pair in enumerate(compare):
+        pair = list(pair)
+        check(len(pair) == 2, f"compare[{i}]", "must be a pair [model_a, model_b]")
+        if all(p in models for p in pair):
+            pairs.append(tuple(pair))
+        else:
+            check(all(p in library for p in pair), f"compare[{i}]", f"unknown model in {pair}")
+    return pairs
+
+
+# --- data (kind: replay) ------------------------------------------------------------------
+INIT_KEYS = logs.INIT_KEYS
+
+
+@dataclass
+class DataConf:
+    """``data``: a recorded log for ``kind: replay`` (see :mod:`insim.formats.logs`)."""
+
+    imu: str | None = None
+    gnss: str | None = None
+    reference: str | None = None
+    scenario: str | None = None   # a scenario.yaml from experiment=export (files, init, lever arm)
+    start_s: float | None = None
+    end_s: float | None = None
+    # lat_deg, lon_deg, height_m, vel_{n,e,d}_mps, roll/pitch/heading_deg. Typed Any: OmegaConf
+    # cannot merge a dict into a null Optional[dict] node (data.init={...} on the command line).
+    init: Any = field(default=None, metadata=value_kind("record", keys=INIT_KEYS, null=True))
+
+
+def _init_state(init, key: str) -> tuple:
+    """The initial state ``init`` (a mapping of :data:`INIT_KEYS`, degrees) as the 9 SI values
+    of :class:`~insim.simulation.replay.ReplaySpec`; errors name ``key`` or ``key.<name>``."""
+    if not isinstance(init, Mapping):
+        fail(key, f"must be a mapping of {', '.join(INIT_KEYS)}, got {shown(init)}")
+    unknown = [k for k in init if k not in INIT_KEYS]
+    check(not unknown, f"{key}.{unknown[0] if unknown else ''}",
+          f"is not a key of the initial state; one of {', '.join(INIT_KEYS)}")
+    missing = [k for k in INIT_KEYS if k not in init]
+    check(not missing, key, f"needs {', '.join(INIT_KEYS)}; missing {', '.join(missing)}")
+    for k in INIT_KEYS:
+        check(finite(init[k]), f"{key}.{k}", f"must be a finite number, got {init[k]!r}")
+    x = [float(init[k]) for k in INIT_KEYS]
+    return (np.radians(x[0]), np.radians(x[1]), x[2], x[3], x[4], x[5],
+            np.radians(x[6]), np.radians(x[7]), np.radians(x[8]))
+
+
+def check_data(d) -> None:
+    """Check the values of ``data`` in every experiment (a bad value is an error even where it
+    goes unused; the files are read by :func:`replay_spec`): the cut ``start_s``/``end_s`` and
+    the initial state ``init``, by :class:`~insim.simulation.replay.ReplaySpec`'s checks."""
+    from ..simulation.replay import ReplaySpec
+
+    library_object("data", lambda: ReplaySpec.check_window(d.start_s, d.end_s))
+    if d.init is not None:
+        init = plain(d.init) if isinstance(d.init, DictConfig) else d.init
+        si = _init_state(init, "data.init")
+        library_object("data", lambda: ReplaySpec.check_init(si),
+                       shown={f"data.init.{k}": init[k] for k in INIT_KEYS})
+
+
+def replay_spec(d, rate_hz: float, lever_arm_m, skip_s: float):
+    """Check ``data`` and its files (before any work) and build the ReplaySpec; returns it and
+    the number of IMU samples replayed. The log is replayed at ``imu.rate_hz``, which must
+    match an exported scenario's rate, and ``metrics.skip_s`` must be shorter than the log."""
+    from ..simulation.replay import ReplaySpec
+
+    imu_path, gnss_path, ref_path, init = d.imu, d.gnss, d.reference, d.init
+    init_key, lever_key = "data.init", "gnss.lever_arm_m"
+    lever = tuple(float(x) for x in lever_arm_m)
+    if d.scenario:
+        try:
+            meta = logs.read_scenario_yaml(d.scenario)
+        except (logs.DataError, OSError) as e:
+            fail("data.scenario", str(e))
+        files = meta["files"]
+        imu_path = imu_path or files.get("imu")
+        gnss_path = gnss_path or files.get("gnss")
+        ref_path = ref_path or files.get("reference")
+        if not init and meta.get("init"):
+            init, init_key = meta["init"], "data.scenario"
+        lever, lever_key = tuple(float(x) for x in meta["lever_arm_m"]), "data.scenario"
+        check(abs(meta["imu_rate_hz"] - rate_hz) <= 1e-6 * rate_hz, "imu.rate_hz",
+              f"must match the exported scenario's {meta['imu_rate_hz']} Hz, got {rate_hz}")
+    check(bool(imu_path), "data.imu", "is required for a replay (or give data.scenario)")
+    check(bool(gnss_path), "data.gnss", "is required for a replay (or give data.scenario)")
+    init_t = None
+    if init:
+        init_t = _init_state(plain(init) if isinstance(init, DictConfig) else init, init_key)
+    elif not ref_path:
+        fail("data.init", "is required when no data.reference is given")
+    try:
+        spec = ReplaySpec(str(imu_path), str(gnss_path), str(ref_path) if ref_path else None,
+                          d.start_s, d.end_s, init_t, float(rate_hz), lever)
+    except ValueError as e:  # start_s, end_s and data.init are checked already (check_data)
+        message = str(e)
+        key = init_key if message.startswith("`init") else lever_key if "lever_arm" in message else "data"
+        fail(key, f"{d.scenario}: {message}" if key == "data.scenario" else message)
+    try:
+        log = logs.read_log(spec.imu, spec.gnss, spec.reference, spec.start_s, spec.end_s, spec.rate_hz)
+    except logs.DataError as e:  # name the key of the file the message is about
+        msg = str(e)
+        key = next((k for k, p in (("data.imu", spec.imu), ("data.gnss", spec.gnss),
+                                   ("data.reference", spec.reference)) if p and msg.startswith(p)),
+                   "data")
+        fail(key, msg)
+    span = float(log.imu_time[-1] - log.imu_time[0])
+    check(skip_s < span, "metrics.skip_s",
+          f"must be less than the replayed log's span ({span:.6g} s), got {skip_s}")
+    return spec, len(log.dtheta)
+
+
+# --- export (kind: export) ----------------------------------------------------------------
+EXPORT_FORMATS = ("text", "csv")
+MAX_SEEDS = 100_000
+"""Largest number of Monte Carlo runs of one study (``seeds``); ``export.run`` is below it."""
+
+
+@dataclass
+class ExportConf:
+    """``export``: which run to export and how (``kind: export``)."""
+
+    run: int = 0
+    format: str = "text"          # text (KF-GINS) | csv
+    reference_rate_hz: float = 10.0
+
+
+def export_options(e) -> dict:
+    """Check ``export`` in every experiment (its bounds by ``seeds`` and ``imu.rate_hz`` are
+    rules between groups, applied for ``kind: export``)."""
+    check(e.format in EXPORT_FORMATS, "export.format",
+          f"must be {' or '.join(EXPORT_FORMATS)}, got {e.format!r}")
+    check(e.run >= 0, "export.run", f"must be non-negative, got {e.run}")
+    check(e.run < MAX_SEEDS, "export.run", f"must be less than {MAX_SEEDS}, got {e.run}")
+    check(finite(e.reference_rate_hz) and e.reference_rate_hz > 0, "export.reference_rate_hz",
+          f"must be finite and positive, got {e.reference_rate_hz}")
+    bounded("export.reference_rate_hz", e.reference_rate_hz, 0, IMU_RATE_HZ[1], "Hz", lo_open=True)
+    return plain(e)

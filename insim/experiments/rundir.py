@@ -1,0 +1,143 @@
+"""The run directory: checked before any work, locked while a study writes into it.
+
+A study writes only into its run directory (``hydra.run.dir``). Before anything is
+computed, :func:`check_run_dir` makes sure the directory can hold the results: it is a
+directory (or can be created as one), it is writable by this process (``os.access``, the
+kernel's own answer, so root passes where the permission bits do not bind root, and a
+read-only file system fails for everybody), and ``runs/`` and, when figures are drawn,
+``figures/`` are directories too. :class:`RunDirLock` then takes an exclusive ``flock`` on
+``<run dir>/.insim.lock`` (the file holds the pid of the holder; it stays behind, empty of
+meaning once the process has ended: the lock is the kernel's and dies with the process). A
+second process that finds the directory locked stops with one line instead of mixing its
+results with the first one's. Stored results of another configuration are refused by
+:func:`insim.experiments.montecarlo.check_results`.
+
+:func:`claim` (before Hydra creates anything, when the command line names the run
+directory) and :func:`guard` (around the task, for every run and every multirun job) do all
+of it; a problem is a :class:`RunDirError` of one line naming the key. The lock is
+re-entrant within one process, so claiming and guarding the same directory nest.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from pathlib import Path
+
+LOCK_NAME = ".insim.lock"
+TABLE_NAMES = ("runs.csv", "summary.csv", "compare.csv", "nees.csv")
+
+
+class RunDirError(ValueError):
+    """A run directory that cannot take this study's results (one line, naming the key)."""
+
+
+def _key(path: Path) -> str:
+    return f"`hydra.run.dir`: {path}"
+
+
+def check_run_dir(out_dir: Path, figures: bool = True) -> None:
+    """Check that ``out_dir`` can take a study's results; write nothing.
+
+    Parameters
+    ----------
+    out_dir : the run directory (need not exist yet).
+    figures : whether ``figures/`` will be written (then it must not be a file).
+
+    Raises
+    ------
+    RunDirError
+        When the directory is a file, a parent of it is a file, it (or the nearest existing
+        parent, if it does not exist yet) is not writable, or ``runs``, ``figures`` (with
+        ``figures``) or a table is in the way.
+    """
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunDirError(f"{_key(out_dir)} is a file, not a directory")
+    if not out_dir.exists():
+        parent = out_dir.parent
+        while not parent.exists():
+            parent = parent.parent
+        if not parent.is_dir():
+            raise RunDirError(f"{_key(out_dir)} cannot be created: {parent} is a file")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise RunDirError(f"{_key(out_dir)} cannot be created: {parent} is not writable")
+        return
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise RunDirError(f"{_key(out_dir)} is not writable")
+    subdirs = ["runs"] + (["figures"] if figures else [])
+    for name in subdirs:
+        p = out_dir / name
+        if p.exists() and not p.is_dir():
+            raise RunDirError(f"`{name}`: {p} is a file, not a directory")
+        if p.is_dir() and not os.access(p, os.W_OK | os.X_OK):
+            raise RunDirError(f"`{name}`: {p} is not writable")
+    for name in TABLE_NAMES:
+        p = out_dir / name
+        if p.is_dir():
+            raise RunDirError(f"{_key(out_dir)}: {name} is a directory, not a table")
+
+
+class RunDirLock:
+    """An exclusive, non-blocking ``flock`` on ``<out_dir>/.insim.lock``, re-entrant within
+    one process (a count per directory). Creates ``out_dir`` if needed."""
+
+    _held: dict[str, tuple[int, int]] = {}   # realpath -> (fd, count)
+
+    def __init__(self, out_dir: Path):
+        self.out_dir = Path(out_dir)
+
+    def acquire(self) -> None:
+        """Take the lock; :class:`RunDirError` if another process holds it or the directory
+        cannot be written."""
+        key = os.path.realpath(self.out_dir)
+        if key in self._held:
+            fd, n = self._held[key]
+            self._held[key] = (fd, n + 1)
+            return
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.out_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        except OSError as e:
+            raise RunDirError(f"{_key(self.out_dir)} cannot be written ({e.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pid = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise RunDirError(f"{_key(self.out_dir)} is in use by another insim process (pid "
+                              f"{pid}); wait for it to finish or choose another run "
+                              "directory") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._held[key] = (fd, 1)
+
+    def release(self) -> None:
+        key = os.path.realpath(self.out_dir)
+        fd, n = self._held[key]
+        if n > 1:
+            self._held[key] = (fd, n - 1)
+            return
+        del self._held[key]
+        os.close(fd)  # releases the flock; the file stays (unlinking it would race)
+
+    def __enter__(self) -> RunDirLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def run_dir_from_argv(argv: list[str]) -> Path | None:
+    """The run directory a single run will use, when the command line names it
+    (``hydra.run.dir=...`` without interpolation); None otherwise (Hydra's default, a new
+    time-stamped directory, is checked when the task starts)."""
+    value = None
+    for a in argv:
+        key, sep, v = a.lstrip("+").partition("=")
+        if sep and key == "hydra.run.dir":
+            value = v
+    if value is None or "${" in value:
+        return None
+    return Path(value.strip("'\""))
