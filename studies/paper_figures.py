@@ -1,4 +1,4 @@
-"""Regenerate the paper's figures and tables (Sun et al., PAPER.md) with known truth.
+"""Regenerate the paper's figures and tables (Sun et al. 2008, ISPRS Archives XXXVII-B5) with known truth.
 
     python studies/paper_figures.py                       # default paper experiment
     python studies/paper_figures.py seeds=100             # the full-size study

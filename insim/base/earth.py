@@ -187,7 +187,7 @@ def ecef_to_lla(r_e):
 def ned_to_lla_matrix(lla):
     """Diagonal of D^-1, mapping a small NED displacement in m to (dlat, dlon, dh).
 
-    ``D = diag(R_M + h, (R_N + h) cos L, -1)`` (EQUATIONS.md); returns ``1/diag(D)`` (..., 3).
+    ``D = diag(R_M + h, (R_N + h) cos L, -1)`` (Groves 2013, sec. 2.4.2); returns ``1/diag(D)`` (..., 3).
     """
     lla = np.asarray(lla, dtype=float)
     lat, h = lla[..., 0], lla[..., 2]

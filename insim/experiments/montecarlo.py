@@ -28,7 +28,7 @@ filter tripped), with the ``reason``. Diverged runs stay out of every mean; inco
 are kept by default (``StudySpec.exclude_inconsistent`` leaves them out), counted, and
 reported loudly on the console.
 
-Tables (the contract of DESIGN.md): ``runs.csv``, ``summary.csv`` (counts; mean and 95 %
+Tables (the output contract of the README): ``runs.csv``, ``summary.csv`` (counts; mean and 95 %
 interval over the runs kept), ``compare.csv`` (paired differences by run: mean, t
 interval, two-sided paired t-test p-value, and the Wilcoxon signed-rank p-value beside it)
 and ``nees.csv`` (run-averaged NEES/9 and NIS/3 per epoch with their chi-square bands).
@@ -481,28 +481,25 @@ def bootstrap_ci(x: np.ndarray, level: float = 0.95, resamples: int = BOOTSTRAP_
     return float(lo), float(hi)
 
 
-def _mean_ci(x: np.ndarray):
-    """Mean and BCa bootstrap 95 % interval of the finite values (for ``summary.csv``)."""
-    x = x[np.isfinite(x)]
-    if len(x) == 0:
-        return np.nan, np.nan, np.nan
+def _student_t(x: np.ndarray) -> tuple[float, float]:
+    """Student-t 95 % interval of the mean of x (two or more values)."""
     m = float(np.mean(x))
-    if len(x) < 2:
-        return m, np.nan, np.nan
-    lo, hi = bootstrap_ci(x)
-    return m, lo, hi
-
-
-def _mean_t_ci(x: np.ndarray):
-    """Mean and Student-t 95 % interval of the finite values (paired differences)."""
-    x = x[np.isfinite(x)]
-    if len(x) == 0:
-        return np.nan, np.nan, np.nan
-    m = float(np.mean(x))
-    if len(x) < 2:
-        return m, np.nan, np.nan
     h = stats.t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x))
-    return m, m - h, m + h
+    return m - h, m + h
+
+
+def _mean_ci(x: np.ndarray, interval=bootstrap_ci):
+    """Mean of the finite values and their 95 % interval by ``interval`` (BCa bootstrap for
+    ``summary.csv``; :func:`_student_t` for the paired differences of ``compare.csv``, which
+    may be negative); NaN bounds below two values."""
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return np.nan, np.nan, np.nan
+    m = float(np.mean(x))
+    if len(x) < 2:
+        return m, np.nan, np.nan
+    lo, hi = interval(x)
+    return m, float(lo), float(hi)
 
 
 def metric_columns(runs: pd.DataFrame) -> list[str]:
@@ -557,7 +554,7 @@ def compare_table(runs: pd.DataFrame, pairs, exclude_inconsistent: bool = False)
         for c in metric_columns(runs):
             d = (A.loc[ok, c] - B.loc[ok, c]).to_numpy(float)
             d = d[np.isfinite(d)]
-            mean, lo, hi = _mean_t_ci(d)
+            mean, lo, hi = _mean_ci(d, _student_t)
             p = p_w = np.nan
             if len(d) >= 2 and np.any(d != 0):
                 p = float(stats.ttest_1samp(d, 0.0).pvalue)

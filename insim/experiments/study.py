@@ -34,7 +34,7 @@ class StudySpec:
     figure_runs: int
     config: dict = field(default_factory=dict)
     kind: str = "montecarlo"
-    replay: Any = None        # insim.datasets.ReplaySpec for kind == replay
+    replay: Any = None        # insim.simulation.replay.ReplaySpec for kind == replay
     export: dict | None = None  # export options for kind == export
     imu_datasheet: dict | None = None
     exclude_inconsistent: bool = False  # leave inconsistent runs out of the means (see montecarlo)

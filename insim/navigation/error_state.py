@@ -17,7 +17,7 @@ model's sensor blocks in the order given, then the antenna lever arm (3). A bloc
     m12 = m6 + gyro_scale/constant + accel_scale/constant                     (24)
     m15 = m12 + gyro_bias/gauss_markov                                        (27)
 
-Continuous error dynamics (EQUATIONS.md, Shin 2005, KF-GINS)::
+Continuous error dynamics (Groves 2013, sec. 14.2.4; Shin 2005; Niu et al., KF-GINS)::
 
     dr'  = F_rr dr + dv
     dv'  = F_vr dr + F_vv dv + [(C_bn f_b) x] phi + C_bn (d_b_a + diag(f_b) d_s_a) + C_bn w_a
@@ -208,7 +208,8 @@ def build_model(name: str, blocks, tuning: ImuSpec, nav_p0_sd, lever_arm_sd: flo
 
 @njit(cache=True)
 def nav_FT(FT, lat, h, vn, ve, vd, fn, T):
-    """Write the 9x9 navigation block of F*T (EQUATIONS.md) into FT (zeroed by the caller).
+    """Write the 9x9 navigation block of F*T (Groves 2013, sec. 14.2.4; Shin 2005) into FT
+    (zeroed by the caller).
 
     ``lat, h`` (rad, m), ``vn, ve, vd`` (m/s) the state, ``fn`` (3-indexable) the specific force
     in n (m/s^2), ``T`` the interval (s). The attitude block is ``-[omega_in_n x] T`` with

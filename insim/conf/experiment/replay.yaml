@@ -1,5 +1,5 @@
 # @package _global_
-# Replay a recorded log (i2Nav/KF-GINS text, or CSV with named columns; see insim.datasets)
+# Replay a recorded log (i2Nav/KF-GINS text, or CSV with named columns; see insim.formats.logs)
 # through the chosen models. The imu group gives the sensor's datasheet values as the filter
 # tuning; gnss.lever_arm_m the antenna lever arm. Errors against data.reference when given;
 # NIS, innovations and residuals always.

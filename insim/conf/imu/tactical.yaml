@@ -1,5 +1,5 @@
 # Tactical grade, the class of the paper's Applanix POS AV 510: gyro drift ~0.1 deg/h and
-# accelerometer bias ~100 micro-g (PAPER.md, "The question"); scale factors of a few hundred
+# accelerometer bias ~100 micro-g (Sun et al. 2008, the POS AV 510 of the study); scale factors of a few hundred
 # ppm (residual after factory calibration). Noise densities, random walks and the Gauss-Markov
 # part are our assumptions within the tactical range of Groves (2013), sec. 4.4 and Table 4.1.
 # Keys not set are 0 (the schema's defaults): gm_sd_micro_g, quantum_*, and misalign_arcsec
