@@ -3,6 +3,7 @@ only what differs from the schema."""
 
 import dataclasses
 import itertools
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
 from insim.experiments import cli, config, config_groups
+from insim.experiments.study import fingerprint
 from insim.formats.logs import write_reference
 from insim.simulation.survey import SurveyStrips
 
@@ -76,8 +78,14 @@ def test_file_trajectory(tmp_path):
     m = tr.motion(t)
     path = tmp_path / "flight.csv"
     write_reference(path, t, m.lla, m.vel_n, m.rph)
-    spec = config.validate(_compose(["trajectory=file", f"trajectory.path={path}", "metrics.skip_s=10"]))
+    overrides = ["trajectory=file", f"trajectory.path={path}", "metrics.skip_s=10"]
+    spec = config.validate(_compose(overrides))
     assert spec.scenario.trajectory.kind == "file"
+    # the file's stamp is in the fingerprint: an edited file is not mistaken for the old one
+    before = fingerprint(spec, "m12")
+    write_reference(path, t, m.lla + [1e-7, 0.0, 0.0], m.vel_n, m.rph)
+    os.utime(path, (1.0, 1.0))
+    assert fingerprint(config.validate(_compose(overrides)), "m12") != before
 
 
 @pytest.mark.parametrize(

@@ -237,12 +237,16 @@ def validate_typed(c: DictConfig) -> StudySpec:
 
 
 def _with_file_stamps(cfg: dict, replay) -> dict:
-    """Add the size and mtime of a replay's files, so a changed file invalidates its results."""
-    if replay is None:
+    """Add the size and mtime of the files a study reads (a replay's logs, a trajectory file),
+    so a changed file changes the fingerprint instead of reusing stale results."""
+    paths = [replay.imu, replay.gnss, replay.reference] if replay is not None else []
+    if cfg.get("trajectory", {}).get("kind") == "file":
+        paths.append(cfg["trajectory"].get("path"))
+    paths = [p for p in paths if p]
+    if not paths:
         return cfg
     cfg = dict(cfg)
-    cfg["_files"] = {p: [os.path.getsize(p), os.path.getmtime(p)]
-                     for p in (replay.imu, replay.gnss, replay.reference) if p}
+    cfg["_files"] = {p: [os.path.getsize(p), os.path.getmtime(p)] for p in paths}
     return cfg
 
 
