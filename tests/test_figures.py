@@ -71,7 +71,7 @@ def test_a_split_quantity_sums_its_blocks(solved):
     model = sol.model
     rw, gm = model.slice("gyro_bias", "random_walk"), model.slice("gyro_bias", "gauss_markov")
     assert metrics.quantity_slices(model, "gyro_bias") == [rw, gm]
-    var = np.einsum("kii->ki", sol.P[:, rw, rw]) + np.einsum("kii->ki", sol.P[:, gm, gm])
+    var = sol.var[:, rw] + sol.var[:, gm]
     np.testing.assert_allclose(series["sd_gyro_bias"], np.sqrt(var), rtol=1e-15)
     truth = metrics.true_sensor_state(sol, sc, sol.record_index)
     k = np.maximum(sol.record_index - 1, 0)
@@ -81,12 +81,13 @@ def test_a_split_quantity_sums_its_blocks(solved):
 
 
 def test_run_zero_carries_the_flown_track(spec, stored):
-    _, truth = scenario.truth_for(spec.scenario)
+    trajectory, exact = scenario.truth_for(spec.scenario)
+    truth = scenario.truth_at(trajectory, exact.time, np.arange(0, len(exact.time), 100))
     for name in spec.models:
         s0 = montecarlo.load_result(montecarlo.run_path(stored, name, 0))["series"]
         s1 = montecarlo.load_result(montecarlo.run_path(stored, name, 1))["series"]
-        np.testing.assert_array_equal(s0["track_lla"], truth.lla[::100])  # 1 Hz of 100 Hz
-        np.testing.assert_array_equal(s0["track_t_s"], truth.time[::100] - truth.time[0])
+        np.testing.assert_array_equal(s0["track_lla"], truth.lla)  # 1 Hz of 100 Hz
+        np.testing.assert_array_equal(s0["track_t_s"], truth.time - exact.time[0])
         assert "track_lla" not in s1 and "nav_err" in s0 and "nav_err" not in s1
 
 
@@ -104,9 +105,11 @@ def test_figures_need_no_truth_rebuild(spec, stored, tmp_path, monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("a figure rebuilt the truth")
 
-    scenario._cached.cache_clear()
+    scenario._cached_increments.cache_clear()
+    scenario._trajectory.cache_clear()
     replay.replay_scenario.cache_clear()
-    for module, name in [(scenario, "build"), (scenario, "truth_for"), (scenario, "_cached"),
+    for module, name in [(scenario, "build"), (scenario, "truth_for"),
+                         (scenario, "_cached_increments"), (scenario, "_increments"),
                          (scenario, "exact_imu"), (trajectory, "exact_imu"),
                          (replay, "replay_scenario"), (montecarlo, "run_task")]:
         monkeypatch.setattr(module, name, forbidden)

@@ -61,10 +61,11 @@ def test_gauss_markov_variance_independent_of_rate(rate_hz):
     sd, tau = 2.0, 20.0
     dt = 1.0 / rate_hz
     n = int(30 * rate_hz)
-    x = np.stack([imu.gauss_markov(n, sd, tau, dt, np.random.default_rng(i)) for i in range(2000)])
-    assert np.var(x[:, -1, :]) == pytest.approx(sd**2, rel=0.06)
     lag = int(tau * rate_hz)
-    corr = np.mean(x[:, -1, :] * x[:, -1 - lag, :]) / sd**2
+    x = np.stack([imu.gauss_markov(n, sd, tau, dt, np.random.default_rng(i))[[-1, -1 - lag]]
+                  for i in range(2000)])  # (2000, 2, 3): the end and lag-tau before it
+    assert np.var(x[:, 0, :]) == pytest.approx(sd**2, rel=0.06)
+    corr = np.mean(x[:, 0, :] * x[:, 1, :]) / sd**2
     assert corr == pytest.approx(np.exp(-1.0), abs=0.05)
 
 

@@ -22,7 +22,7 @@ from scipy import stats
 
 from ..base import earth
 from ..base.rotations import dcm_to_euler, euler_to_dcm, small_angle_error, wrap_angle
-from ..navigation.error_state import ATT, N_NAV, NAV, POS, VEL, truth_parts
+from ..navigation.error_state import N_NAV, NAV, POS, VEL, truth_parts
 
 RAD2DEG = 180.0 / np.pi
 SENSORS = slice(N_NAV, None)
@@ -51,12 +51,13 @@ def true_sensor_state(solution, scenario, index) -> np.ndarray:
     :func:`insim.navigation.error_state.truth_parts`, the rule the tuning follows too.
     """
     model = solution.model
-    k = np.maximum(np.asarray(index) - 1, 0)
+    k = np.maximum(np.asarray(index) - 1, 0)  # the interval ending at each sample
     out = np.zeros((len(k), model.n_states))
     if scenario.reference.imu_errors is None:  # a recorded log: the sensor errors are unknown
         out[:, SENSORS] = np.nan
         return out
     errs = scenario.reference.imu_errors
+    k = _held(errs.gyro.rows, k)
     for i, b in enumerate(model.blocks):
         block = model.slice(b.quantity, b.process)
         parts = truth_parts(model.blocks, i)
@@ -70,6 +71,16 @@ def true_sensor_state(solution, scenario, index) -> np.ndarray:
         value = {"constant": e.bias_const, "random_walk": e.bias_rw[k], "gauss_markov": e.bias_gm[k]}
         out[:, block] = sum(value[p] for p in parts)
     return out
+
+
+def _held(rows, k) -> np.ndarray:
+    """Positions of intervals ``k`` among the held ``rows`` (all held when None)."""
+    if rows is None:
+        return k
+    r = np.clip(np.searchsorted(rows, k), 0, len(rows) - 1)
+    if np.any(rows[r] != k):
+        raise ValueError("the true sensor errors are not held at some of the requested samples")
+    return r
 
 
 def quantity_slices(model, quantity: str) -> list[slice]:
@@ -99,13 +110,13 @@ def quantity_total(model, state: np.ndarray, quantity: str) -> np.ndarray:
     return out
 
 
-def quantity_sigma(model, P: np.ndarray, quantity: str) -> np.ndarray:
+def quantity_sigma(model, var: np.ndarray, quantity: str) -> np.ndarray:
     """Filter sd (m, 3) of a quantity's total, ``sqrt`` of the summed block variances, from
-    covariances ``P`` (m, n, n) (cross-covariances between the blocks left out)."""
+    the state variances ``var`` (m, n) (cross-covariances between the blocks left out)."""
     slices = quantity_slices(model, quantity)
     if not slices:
         raise KeyError(f"model {model.name!r} has no {quantity} block")
-    return np.sqrt(sum(np.einsum("kii->ki", P[:, s, s]) for s in slices))
+    return np.sqrt(sum(var[:, s] for s in slices))
 
 
 def flown_track(scenario, rate_hz: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -134,13 +145,14 @@ def errors(solution, scenario) -> Errors:
     idx = solution.record_index
     m = len(idx)
     valid = np.arange(m) < solution.n_records
-    lla_t, vel_t = truth.lla[idx], truth.vel_n[idx]
-    C_t = euler_to_dcm(truth.rph[idx])
+    rows = scenario.reference.rows(idx)
+    lla_t, vel_t, rph_t = truth.lla[rows], truth.vel_n[rows], truth.rph[rows]
+    C_t = euler_to_dcm(rph_t)
     dr = earth.lla_difference_ned(solution.lla, lla_t)
     dv = solution.vel_n - vel_t
     C_e = solution.C_bn
     phi = np.where(valid[:, None], small_angle_error(np.nan_to_num(C_e), C_t), np.nan)
-    drph = dcm_to_euler(np.nan_to_num(C_e)) - truth.rph[idx]
+    drph = dcm_to_euler(np.nan_to_num(C_e)) - rph_t
     drph = wrap_angle(drph)
     nav = np.column_stack([dr, dv, phi])
     state = true_sensor_state(solution, scenario, idx) - solution.sensor
@@ -148,10 +160,22 @@ def errors(solution, scenario) -> Errors:
     return Errors(solution.time, nav, np.where(valid[:, None], drph, np.nan), state, valid)
 
 
+NEES_CHUNK = 4096
+"""Records per block of :func:`nees` (bounded memory on long records)."""
+
+
 def nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """NEES ``e^T P^-1 e`` (m,) for errors (m, k) and covariances (m, k, k) by Cholesky.
+    """NEES ``e^T P^-1 e`` (m,) for errors (m, k) and covariances (m, k, k) by Cholesky,
+    :data:`NEES_CHUNK` records at a time.
 
     NaN where P is not positive definite (e.g. a zero initial covariance at t = 0)."""
+    if len(err) > NEES_CHUNK:
+        return np.concatenate([_nees(err[s:s + NEES_CHUNK], P[s:s + NEES_CHUNK])
+                               for s in range(0, len(err), NEES_CHUNK)])
+    return _nees(err, P)
+
+
+def _nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
     try:
         L = np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
@@ -168,18 +192,24 @@ def nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
 
 
 def nav_nees(solution, err: Errors) -> np.ndarray:
-    """9-dof navigation NEES per record (NaN where invalid)."""
+    """9-dof navigation NEES (m,) at the epoch records, where the full covariance is kept
+    (the GNSS epochs and a 1 Hz grid, outages included; NaN at the other records and where
+    invalid)."""
     out = np.full(len(err.time), np.nan)
-    v = err.valid
-    out[v] = nees(err.nav[v], solution.P[v][:, NAV, NAV])
+    rows = solution.epoch_rows
+    v = err.valid[rows]
+    P_nav = solution.P[:, NAV, NAV]  # a view
+    out[rows[v]] = nees(err.nav[rows[v]], P_nav if v.all() else P_nav[v])
     return out
 
 
 def full_nees(solution, err: Errors) -> np.ndarray:
-    """Full-state NEES per record (meaningful for a matched model)."""
+    """Full-state NEES (m,) at the epoch records, where the full covariance is kept (NaN at
+    the other records and where invalid; meaningful for a matched model)."""
     out = np.full(len(err.time), np.nan)
-    v = err.valid
-    out[v] = nees(err.state[v], solution.P[v])
+    rows = solution.epoch_rows
+    v = err.valid[rows]
+    out[rows[v]] = nees(err.state[rows[v]], solution.P if v.all() else solution.P[v])
     return out
 
 
@@ -212,7 +242,7 @@ def euler_sigma(solution) -> np.ndarray:
                   np.stack([np.cos(th) * np.sin(ps), np.cos(ps), z], -1),
                   np.stack([-np.sin(th), z, z + 1], -1)], -2)
     Ei = np.linalg.inv(E)
-    cov = Ei @ solution.P[:, ATT, ATT] @ np.swapaxes(Ei, -1, -2)
+    cov = Ei @ solution.P_att @ np.swapaxes(Ei, -1, -2)
     return np.sqrt(np.einsum("kii->ki", cov))
 
 
@@ -237,28 +267,101 @@ def _max(x) -> float:
     return float(np.max(f)) if f.size else np.nan
 
 
-def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
-    """Scalar metrics of one run (the ``runs.csv`` row) and its per-epoch series.
+GAP_FACTOR = 2.0
+"""A span without GNSS longer than this many nominal GNSS intervals is a gap (an outage)."""
 
-    RMS are over the records after ``skip_s`` from the start, 3-D for position and
-    velocity; ``nees_nav`` is the time mean of NEES_nav / 9 (a summary, not a test: errors
-    are correlated in time); ``nis`` the time mean of NIS / 3 (a valid test: innovations are
-    white).
+
+def gnss_gaps(gnss_time, t0: float, t1: float, factor: float = GAP_FACTOR) -> np.ndarray:
+    """Spans (k, 2) of ``[t0, t1]`` (s) without GNSS: free-inertial flight.
+
+    A gap runs from one GNSS epoch to the next when they are more than ``factor`` nominal
+    intervals apart (the nominal interval is the median spacing of the epochs, 1 s with
+    fewer than two), and from ``t0`` to the first epoch or from the last epoch to ``t1``
+    when that is longer; with no epoch at all the whole span is one gap. A simulated
+    outage ``[a, b]`` thus shows as the span from the last epoch before ``a`` to the first
+    after ``b``, which is what the filter flew unaided; so does a log whose GNSS ends early.
+    """
+    g = np.asarray(gnss_time, float)
+    g = g[(g >= t0) & (g <= t1)]
+    if g.size == 0:
+        return np.array([[t0, t1]])
+    nominal = float(np.median(np.diff(g))) if g.size > 1 else 1.0
+    limit = factor * nominal
+    edges = np.concatenate([[t0], g, [t1]])
+    d = np.diff(edges)
+    gaps = np.column_stack([edges[:-1], edges[1:]])[d > limit]
+    return gaps.reshape(-1, 2)
+
+
+def _in_gaps(t: np.ndarray, gaps: np.ndarray, tol: float) -> np.ndarray:
+    """Which of ``t`` (m,) lie strictly inside one of ``gaps`` (k, 2), by more than ``tol``
+    from its ends (a record at a GNSS epoch is aided); and the gap index (-1 outside)."""
+    which = np.full(len(t), -1)
+    for i, (a, b) in enumerate(gaps):
+        which[(t > a + tol) & (t < b - tol)] = i
+    return which
+
+
+def outage_table(t_rel: np.ndarray, err: Errors, gaps: np.ndarray, tol: float) -> list[dict]:
+    """One row per GNSS gap (times from the start, s): its ``start_s``, ``end_s``,
+    ``duration_s``, the worst 3-D position error ``pos_max_m`` inside it and, at its last
+    record before GNSS returns, ``pos_end_m``, ``vel_end_mps`` and ``heading_end_deg``
+    (absolute). A gap with no valid record inside gets NaN errors."""
+    which = _in_gaps(t_rel, gaps, tol)
+    pos3 = np.linalg.norm(err.nav[:, POS], axis=1)
+    vel3 = np.linalg.norm(err.nav[:, VEL], axis=1)
+    rows = []
+    for i, (a, b) in enumerate(gaps):
+        inside = np.flatnonzero((which == i) & err.valid)
+        row = {"start_s": float(a), "end_s": float(b), "duration_s": float(b - a),
+               "pos_max_m": _max(pos3[inside]), "pos_end_m": np.nan, "vel_end_mps": np.nan,
+               "heading_end_deg": np.nan}
+        if inside.size:
+            j = inside[-1]
+            row.update(pos_end_m=float(pos3[j]), vel_end_mps=float(vel3[j]),
+                       heading_end_deg=float(abs(err.rph[j, HEADING]) * RAD2DEG))
+        rows.append(row)
+    return rows
+
+
+def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
+    """Scalar metrics of one run (the ``runs.csv`` row) and its per-record series.
+
+    Errors are scored at every record after ``skip_s`` from the start (the records of
+    :func:`insim.navigation.ekf.run`: a 10 Hz grid and every GNSS epoch, so spans without
+    GNSS are scored like the rest). RMS are 3-D for position and velocity; ``nees_nav`` is
+    the time mean of NEES_nav / 9 (a summary, not a test: errors are correlated in time);
+    ``nis`` the time mean of NIS / 3 (a valid test: innovations are white).
+
+    GNSS coverage: ``gnss_epochs`` the epochs the filter used, ``outage_s`` the length of
+    the GNSS gaps (:func:`gnss_gaps`) inside the scored window. ``aided_pos_rms_m`` is the
+    RMS over the records outside gaps; ``outage_pos_rms_m``, ``outage_pos_max_m``,
+    ``outage_vel_max_mps`` and ``outage_heading_max_deg`` are over the records inside gaps
+    (NaN without gaps), ``outage_pos_end_m`` the worst position error at the end of a gap
+    (its last record before GNSS returns). The series carry ``gaps`` (k, 2) (s from the
+    start) and ``outages`` (one row per gap, :func:`outage_table`).
     """
     err = errors(solution, scenario)
-    t_rel = err.time - scenario.time[0]
+    t0 = scenario.time[0]
+    t_rel = err.time - t0
     w = (t_rel >= skip_s) & err.valid
     e_nav = nav_nees(solution, err)
     sig = solution.sigma
     esig = euler_sigma(solution)
     nis_v = nis(solution)
     nis_ok = np.isfinite(nis_v)
+    gaps = gnss_gaps(solution.gnss_time[nis_ok] - t0, max(skip_s, 0.0), t_rel[-1])
+    tol = 0.5 * float(np.median(np.diff(scenario.time[:1000])))
+    outside = _in_gaps(t_rel, gaps, tol) < 0
     nav, rph = err.nav[w], err.rph[w]
     pos3 = np.linalg.norm(nav[:, POS], axis=1)
+    vel3 = np.linalg.norm(nav[:, VEL], axis=1)
+    gap = ~outside[w]
+    outages = outage_table(t_rel, err, gaps, tol)
     row = {
         "pos_rms_m": _rms(pos3),
         "pos_max_m": _max(pos3),
-        "vel_rms_mps": _rms(np.linalg.norm(nav[:, VEL], axis=1)),
+        "vel_rms_mps": _rms(vel3),
         "roll_rms_deg": _rms(rph[:, ROLL]) * RAD2DEG,
         "pitch_rms_deg": _rms(rph[:, PITCH]) * RAD2DEG,
         "heading_rms_deg": _rms(rph[:, HEADING]) * RAD2DEG,
@@ -273,8 +376,17 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
         "heading_sd_deg": _mean(esig[w, HEADING]) * RAD2DEG,
         "innov_rms_m": _rms(np.linalg.norm(solution.innovation[nis_ok], axis=1)),
         "resid_rms_m": _rms(np.linalg.norm(solution.residual[nis_ok], axis=1)),
+        "gnss_epochs": int(np.sum(nis_ok)),
+        "outage_s": float(np.sum(gaps[:, 1] - gaps[:, 0])),
+        "aided_pos_rms_m": _rms(pos3[~gap]),
+        "outage_pos_rms_m": _rms(pos3[gap]),
+        "outage_pos_max_m": _max(pos3[gap]),
+        "outage_pos_end_m": _max([o["pos_end_m"] for o in outages]),
+        "outage_vel_max_mps": _max(vel3[gap]),
+        "outage_heading_max_deg": _max(np.abs(rph[gap, HEADING])) * RAD2DEG,
     }
-    series = {"t_s": t_rel, "nees_nav": e_nav / N_NAV, "err": err, "nis": nis_v / 3}
+    series = {"t_s": t_rel, "nees_nav": e_nav / N_NAV, "err": err, "nis": nis_v / 3,
+              "gaps": gaps, "outages": outages}
     return row, series
 
 

@@ -71,3 +71,42 @@ class Measurements:
     def dt(self) -> float:
         """Median IMU interval in s."""
         return float(np.median(np.diff(self.time)))
+
+
+def nearest_index(time: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Index of the sample of ``time`` (sorted) nearest to each of ``t`` (ties: the earlier)."""
+    time = np.asarray(time, float)
+    i = np.clip(np.searchsorted(time, t), 1, len(time) - 1)
+    return np.where(np.abs(time[i - 1] - t) <= np.abs(time[i] - t), i - 1, i)
+
+
+EPOCH_HZ = 1.0
+"""Rate (Hz) of the epoch grid of :func:`record_indices` inside GNSS gaps."""
+
+
+def record_indices(time: np.ndarray, gnss_time: np.ndarray, rate_hz: float,
+                   epoch_hz: float = EPOCH_HZ) -> tuple[np.ndarray, np.ndarray]:
+    """IMU sample indices (m,) at which a run is recorded and scored, and its epoch mask (m,).
+
+    The records are the output grid (every ``round(1 / (rate_hz dt))`` samples from the
+    first, ``dt`` the median IMU interval), the sample nearest each GNSS epoch and the last
+    sample, so errors are seen whether or not GNSS is there (an outage is recorded like any
+    other span). ``epoch`` marks the *epoch records*: the GNSS epochs' records and, at
+    ``epoch_hz``, the grid records; they carry the full covariance and the per-epoch series
+    of the tables (:class:`insim.navigation.ekf.Solution`), the other records the navigation
+    covariance and the variances only, which keeps a 10 Hz record of a long flight small.
+    """
+    if not (np.isfinite(rate_hz) and rate_hz > 0) or not (np.isfinite(epoch_hz) and epoch_hz > 0):
+        raise ValueError("`rate_hz` and `epoch_hz` must be positive and finite")
+    time = np.asarray(time, float)
+    n = len(time) - 1
+    dt = float(np.median(np.diff(time)))
+    step = max(1, int(round(1.0 / (rate_hz * dt))))
+    epoch_step = max(1, int(round(1.0 / (epoch_hz * dt))))
+    at_gnss = nearest_index(time, np.asarray(gnss_time, float)) if len(gnss_time) else \
+        np.zeros(0, np.int64)
+    grid = np.arange(0, n + 1, step)
+    epoch_grid = np.arange(0, n + 1, epoch_step)
+    index = np.unique(np.concatenate([grid, epoch_grid, at_gnss, [n]]).astype(np.int64))
+    epoch = np.isin(index, np.concatenate([epoch_grid, at_gnss]))
+    return index, epoch

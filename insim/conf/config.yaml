@@ -23,7 +23,8 @@
 # the imu spec with every non-null value there instead), init (sd of the initial navigation
 # errors; the truth is perturbed, P0 matches), filter.cov_rate_hz (covariance propagation
 # rate, and at every update), metrics.skip_s (RMS and mean NEES over the records after this
-# time), data (experiment=replay), export (experiment=export).
+# time), metrics.rate_hz (record and scoring rate; GNSS epochs always included, so outages
+# are scored), data (experiment=replay), export (experiment=export).
 defaults:
   - insim_schema            # the schema: every key with its type and default
   - hydra: default          # Hydra's own settings (conf/hydra/default.yaml)

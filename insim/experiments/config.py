@@ -190,6 +190,8 @@ def validate_typed(c: DictConfig) -> StudySpec:
           f"must not exceed imu.rate_hz ({rate}), got {c.gnss.rate_hz}")
     check(c.filter.cov_rate_hz <= rate, "filter.cov_rate_hz",
           f"must not exceed imu.rate_hz ({rate}), got {c.filter.cov_rate_hz}")
+    check(c.metrics.rate_hz <= rate, "metrics.rate_hz",
+          f"must not exceed imu.rate_hz ({rate}), got {c.metrics.rate_hz}")
     if trajectory.kind == "survey_strips" and c.kind != "replay":
         duration = c.trajectory.duration_s
         check(c.metrics.skip_s < duration, "metrics.skip_s",
@@ -232,7 +234,7 @@ def validate_typed(c: DictConfig) -> StudySpec:
         figures=bool(c.figures), progress=bool(c.progress), figure_runs=int(c.figure_runs),
         config=_with_file_stamps(plain(c), replay), kind=c.kind, replay=replay,
         export=export if c.kind == "export" else None,
-        exclude_inconsistent=bool(c.metrics.exclude_inconsistent),
+        exclude_inconsistent=bool(c.metrics.exclude_inconsistent), rate_hz=float(c.metrics.rate_hz),
         imu_datasheet={"rate_hz": rate, "gyro": dict(c.imu.gyro), "accel": dict(c.imu.accel)})
 
 

@@ -305,11 +305,13 @@ class FilterConf:
 
 @dataclass
 class MetricsConf:
-    """``metrics``: RMS and mean NEES over the records after ``skip_s``;
+    """``metrics``: runs are recorded and scored at ``rate_hz`` (every GNSS epoch included,
+    so outages are scored too); RMS and mean NEES over the records after ``skip_s``;
     ``exclude_inconsistent`` leaves the runs whose consistency verdict is "inconsistent" out
     of the means (they are kept, and counted, by default)."""
 
     skip_s: float = 300.0
+    rate_hz: float = 10.0
     exclude_inconsistent: Any = field(default=False, metadata=value_kind("bool"))  # true or false
 
 
@@ -343,6 +345,9 @@ def check_metrics(m) -> None:
     check(finite(m.skip_s) and m.skip_s >= 0, "metrics.skip_s",
           f"must be finite and non-negative, got {m.skip_s}")
     bounded("metrics.skip_s", m.skip_s, 0, MAX_SKIP_S, "s")
+    check(finite(m.rate_hz) and m.rate_hz > 0, "metrics.rate_hz",
+          f"must be finite and positive, got {m.rate_hz}")
+    bounded("metrics.rate_hz", m.rate_hz, 0, IMU_RATE_HZ[1], "Hz", lo_open=True)
     check(isinstance(m.exclude_inconsistent, bool), "metrics.exclude_inconsistent",
           f"must be true or false, got {m.exclude_inconsistent!r}")
 
@@ -472,7 +477,12 @@ def replay_spec(d, rate_hz: float, lever_arm_m, skip_s: float):
                                    ("data.reference", spec.reference)) if p and msg.startswith(p)),
                    "data")
         fail(key, msg)
-    span = float(log.imu_time[-1] - log.imu_time[0])
+    t0, t1 = float(log.imu_time[0]), float(log.imu_time[-1])
+    in_span = (log.gnss_time >= t0) & (log.gnss_time <= t1)
+    check(bool(np.any(in_span)), "data.gnss",
+          f"{spec.gnss}: no GNSS epoch inside the replayed IMU span [{t0:.3f}, {t1:.3f}] s "
+          "(`data.start_s` / `data.end_s` select the window): a replay needs GNSS")
+    span = t1 - t0
     check(skip_s < span, "metrics.skip_s",
           f"must be less than the replayed log's span ({span:.6g} s), got {skip_s}")
     return spec, len(log.dtheta)

@@ -71,6 +71,7 @@ import pandas as pd
 from scipy import stats
 
 from ..analysis import metrics
+from ..base.records import nearest_index
 from ..navigation import ekf as nav_filter
 from ..navigation.error_state import N_NAV, QUANTITIES
 from ..simulation import scenario
@@ -82,13 +83,22 @@ RUN_COLUMNS = ["model", "seed", "pos_rms_m", "pos_max_m", "vel_rms_mps", "roll_r
                "pitch_rms_deg", "heading_rms_deg", "nees_nav", "diverged"]
 EXTRA_COLUMNS = ["nis", "nees_full", "pos_sd_m", "vel_sd_mps", "roll_sd_deg", "pitch_sd_deg",
                  "heading_sd_deg", "innov_rms_m", "resid_rms_m", "n_states", "base_seed"]
+OUTAGE_COLUMNS = ["gnss_epochs", "outage_s", "aided_pos_rms_m", "outage_pos_rms_m",
+                  "outage_pos_max_m", "outage_pos_end_m", "outage_vel_max_mps",
+                  "outage_heading_max_deg"]
+"""GNSS coverage and outage columns of ``runs.csv`` (:func:`insim.analysis.metrics.run_metrics`)."""
+GAP_COLUMNS = ["start_s", "end_s", "duration_s", "pos_max_m", "pos_end_m", "vel_end_mps",
+               "heading_end_deg"]
+"""Columns of a stored run's ``outages`` series and of ``outages.csv`` (one row per gap,
+:func:`insim.analysis.metrics.outage_table`)."""
 STATUS_COLUMNS = ["status", "reason"]
 """The last columns of ``runs.csv``: the run's verdict, ok | inconsistent | diverged, and why
 (:func:`insim.analysis.metrics.consistency_verdict`)."""
 NON_METRICS = {"model", "seed", "diverged", "n_states", "base_seed", *STATUS_COLUMNS}
-RESULTS_VERSION = 2
+RESULTS_VERSION = 3
 """Layout of the stored results; a stored result of another version is recomputed (2: rows
-carry ``status`` and ``reason``). Bump it whenever ``run_task``'s rows or series change."""
+carry ``status`` and ``reason``; 3: records at ``metrics.rate_hz`` with outages scored).
+Bump it whenever ``run_task``'s rows or series change."""
 BOOTSTRAP_RESAMPLES = 9999
 """Resamples of the BCa bootstrap intervals of ``summary.csv``."""
 BOOTSTRAP_SEED = 20080101
@@ -104,31 +114,44 @@ TRACK_RUN = 0
 def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
     """The per-epoch series stored with one (model, run) result.
 
-    Always: ``t_s`` (m,) record times from the start (s), ``nees_nav`` (m,) NEES / 9,
-    ``gnss_t_s`` (g,) and ``nis`` (g,) NIS / 3. With ``track``: the flown ground track for
-    the flight figure, ``track_t_s`` (k,) s and ``track_lla`` (k, 3) rad/rad/m at about 1 Hz
-    (:func:`insim.analysis.metrics.flown_track`). With ``full`` (the figure runs): errors,
-    sigmas, innovations and residuals, and per sensor quantity of the model its total
-    estimate ``est_<q>``, sd ``sd_<q>`` and, when the truth is known, its total truth
-    ``true_<q>`` (all (m, 3) or (g, 3), SI units).
+    Always, at the epoch records (the GNSS epochs and a 1 Hz grid,
+    :func:`insim.base.records.record_indices`): ``t_s`` (e,) times from the start (s),
+    ``nees_nav`` (e,) NEES / 9 and ``nis_epoch`` (e,) NIS / 3 (NaN at records without a
+    GNSS epoch); at the GNSS epochs ``gnss_t_s`` (g,) and ``nis`` (g,) NIS / 3; the GNSS
+    gaps ``gaps`` (k, 2) s from the start and one row per gap ``outages`` (k, 7), columns
+    :data:`GAP_COLUMNS`. With ``track``: the flown ground track for the flight figure,
+    ``track_t_s`` (k,) s and ``track_lla`` (k, 3) rad/rad/m at about 1 Hz
+    (:func:`insim.analysis.metrics.flown_track`). With ``full`` (the figure runs), at every
+    record (``rec_t_s`` (m,), ``metrics.rate_hz``): errors, sigmas, and per sensor quantity
+    of the model its total estimate ``est_<q>``, sd ``sd_<q>`` and, when the truth is
+    known, its total truth ``true_<q>``; at the GNSS epochs innovations and residuals (all
+    (m, 3) or (g, 3), SI units).
     """
-    out = {"t_s": row_series["t_s"], "nees_nav": row_series["nees_nav"],
-           "gnss_t_s": sol.gnss_time - sc.time[0], "nis": row_series["nis"]}
+    rows = sol.epoch_rows
+    nis_rec = np.full(len(sol.time), np.nan)
+    if len(sol.gnss_time):
+        at = np.searchsorted(sol.record_index, nearest_index(sc.time, sol.gnss_time))
+        nis_rec[np.clip(at, 0, len(nis_rec) - 1)] = row_series["nis"]
+    out = {"t_s": row_series["t_s"][rows], "nees_nav": row_series["nees_nav"][rows],
+           "nis_epoch": nis_rec[rows], "gnss_t_s": sol.gnss_time - sc.time[0],
+           "nis": row_series["nis"], "gaps": row_series["gaps"],
+           "outages": np.array([[o[c] for c in GAP_COLUMNS] for o in row_series["outages"]],
+                               float).reshape(-1, len(GAP_COLUMNS))}
     if track:
         out["track_t_s"], out["track_lla"] = metrics.flown_track(sc)
     if not full:
         return out
     err = row_series["err"]
     out.update(
-        nav_err=err.nav, rph_err=err.rph, sigma=sol.sigma, rph_sigma=metrics.euler_sigma(sol),
-        innovation=sol.innovation, innovation_sd=np.sqrt(np.einsum("kii->ki", sol.S)),
-        residual=sol.residual)
+        rec_t_s=row_series["t_s"], nav_err=err.nav, rph_err=err.rph, sigma=sol.sigma,
+        rph_sigma=metrics.euler_sigma(sol), innovation=sol.innovation,
+        innovation_sd=np.sqrt(np.einsum("kii->ki", sol.S)), residual=sol.residual)
     truth = metrics.true_sensor_state(sol, sc, sol.record_index)
     for q in QUANTITIES:
         if not metrics.quantity_slices(sol.model, q):
             continue
         out[f"est_{q}"] = metrics.quantity_total(sol.model, sol.sensor, q)
-        out[f"sd_{q}"] = metrics.quantity_sigma(sol.model, sol.P, q)
+        out[f"sd_{q}"] = metrics.quantity_sigma(sol.model, sol.var, q)
         true_q = metrics.quantity_total(sol.model, truth, q)
         if np.all(np.isfinite(true_q)):
             out[f"true_{q}"] = true_q
@@ -138,24 +161,28 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
 def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict:
     """Realise run ``run`` (or load the replayed log) and run the given models on it.
 
-    Returns {model: {"row": runs.csv row, "series": per-epoch arrays}}; ``full`` keeps the
-    figure series (see :func:`_series`), and run :data:`TRACK_RUN` carries the flown track.
+    The scenario keeps its truth at the records of ``spec.rate_hz`` and every model records
+    there. Returns {model: {"row": runs.csv row, "series": per-epoch arrays}}; ``full``
+    keeps the figure series (see :func:`_series`), and run :data:`TRACK_RUN` carries the
+    flown track.
     """
     if spec.replay is not None:
         from ..simulation.replay import replay_scenario
 
-        sc = replay_scenario(spec.replay)
+        sc = replay_scenario(spec.replay, spec.rate_hz)
     else:
-        sc = scenario.build(spec.scenario, spec.seed, run)
+        sc = scenario.build(spec.scenario, spec.seed, run, rate_hz=spec.rate_hz)
     out = {}
     for name in models:
         model = spec.models[name]
-        sol = nav_filter.run(model, sc.measurements, cov_every=spec.cov_every)
+        sol = nav_filter.run(model, sc.measurements, rate_hz=spec.rate_hz,
+                             cov_every=spec.cov_every)
         row, ser = metrics.run_metrics(sol, sc, spec.skip_s)
         verdict = metrics.consistency_verdict(sol, ser, spec.skip_s)
         row.update(model=name, seed=run, n_states=model.n_states, base_seed=spec.seed,
                    status=verdict.status, reason=verdict.reason)
         out[name] = {"row": row, "series": _series(sol, sc, ser, full, track=run == TRACK_RUN)}
+        del sol, ser
     return out
 
 
@@ -443,7 +470,7 @@ def runs_table(results: dict, model_order) -> pd.DataFrame:
     df["model"] = pd.Categorical(df["model"], categories=list(model_order), ordered=True)
     df = df.sort_values(["model", "seed"]).reset_index(drop=True)
     df["model"] = df["model"].astype(str)
-    first = RUN_COLUMNS + [c for c in EXTRA_COLUMNS if c in df]
+    first = RUN_COLUMNS + [c for c in EXTRA_COLUMNS + OUTAGE_COLUMNS if c in df]
     last = [c for c in STATUS_COLUMNS if c in df]
     return df[first + [c for c in df.columns if c not in first + last] + last]
 
@@ -590,16 +617,34 @@ def nees_table(results: dict, spec: StudySpec) -> pd.DataFrame:
             anees = np.nanmean(ne, axis=0)
         df = pd.DataFrame({"model": name, "t_s": t, "anees_nav": anees,
                            "lo95": lo, "hi95": hi, "n_runs": n})
-        nis = np.array([r["series"]["nis"] for r in ok])
-        if nis.shape[1] == len(t):
-            nlo, nhi = metrics.chi2_band(n, 3)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                df["anis"] = np.nanmean(nis, axis=0)
-            df["nis_lo95"], df["nis_hi95"] = nlo, nhi
+        nis = np.array([r["series"]["nis_epoch"] for r in ok])
+        nlo, nhi = metrics.chi2_band(n, 3)
+        with warnings.catch_warnings():  # an epoch record inside a GNSS gap has no NIS
+            warnings.simplefilter("ignore", RuntimeWarning)
+            df["anis"] = np.nanmean(nis, axis=0)
+        df["nis_lo95"], df["nis_hi95"] = nlo, nhi
         frames.append(df)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(
         columns=["model", "t_s", "anees_nav", "lo95", "hi95"])
+
+
+def outages_table(results: dict, model_order) -> pd.DataFrame:
+    """One row per (model, run, GNSS gap): ``model``, ``seed``, ``outage`` (its number in
+    the run) and :data:`GAP_COLUMNS` (times from the start, s; errors at the gap's last
+    record and its worst inside it). Empty, with these columns, when no run had a gap."""
+    frames = []
+    for name in model_order:
+        for (m, r), res in sorted(results.items(), key=lambda kv: kv[0][1]):
+            if m != name or not len(res["series"]["outages"]):
+                continue
+            df = pd.DataFrame(res["series"]["outages"], columns=GAP_COLUMNS)
+            df.insert(0, "outage", np.arange(len(df)))
+            df.insert(0, "seed", r)
+            df.insert(0, "model", name)
+            frames.append(df)
+    if not frames:
+        return pd.DataFrame(columns=["model", "seed", "outage", *GAP_COLUMNS])
+    return pd.concat(frames, ignore_index=True)
 
 
 def tables(spec: StudySpec, out_dir: Path) -> dict[str, pd.DataFrame]:
@@ -612,7 +657,8 @@ def tables(spec: StudySpec, out_dir: Path) -> dict[str, pd.DataFrame]:
     runs = runs_table(results, spec.models)
     ex = spec.exclude_inconsistent
     t = {"runs": runs, "summary": summary_table(runs, ex),
-         "compare": compare_table(runs, spec.compare, ex), "nees": nees_table(results, spec)}
+         "compare": compare_table(runs, spec.compare, ex), "nees": nees_table(results, spec),
+         "outages": outages_table(results, spec.models)}
     for name, df in t.items():
         write_csv(df, out_dir / f"{name}.csv")
     t["results"] = results

@@ -59,17 +59,56 @@ def trajectory_figure(t: np.ndarray, lla: np.ndarray, title: str = "Survey fligh
     return fig
 
 
+GAP_COLOR = "0.88"
+"""Shade of the GNSS gaps (free-inertial spans) on every time axis."""
+
+
+def shade_gaps(ax, gaps, label: bool = True) -> None:
+    """Shade the GNSS gaps ``gaps`` (k, 2) (s, same time axis) on an axis; the first one is
+    labelled "GNSS outage" for the legend when ``label``."""
+    for i, (a, b) in enumerate(np.asarray(gaps, float).reshape(-1, 2)):
+        ax.axvspan(a, b, color=GAP_COLOR, zorder=0, lw=0,
+                   label="GNSS outage" if (label and i == 0) else None)
+
+
+def break_at_gaps(t: np.ndarray, y: np.ndarray, gaps) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` with a NaN row inserted inside each gap that holds no sample of ``t``, so a
+    line through samples that exist only outside gaps (innovations, residuals) shows the gap
+    as a gap; series recorded through the gaps (errors, sigmas) are left whole."""
+    gaps = np.asarray(gaps, float).reshape(-1, 2)
+    t = np.asarray(t, float)
+    if not len(gaps) or not len(t):
+        return t, y
+    a, b = gaps[:, 0], gaps[:, 1]
+    empty = np.searchsorted(t, a, side="right") == np.searchsorted(t, b, side="left")
+    mid = gaps[empty].mean(axis=1)
+    at = np.searchsorted(t, mid)
+    t2 = np.insert(np.asarray(t, float), at, mid)
+    y2 = np.insert(np.asarray(y, float), at, np.nan, axis=0)
+    return t2, y2
+
+
 def components_figure(t, series: dict, ylabel: str, title: str, sigma: dict | None = None,
                       truth: dict | None = None, labels=("north", "east", "down"),
-                      scale: float = 1.0) -> Figure:
+                      scale: float = 1.0, gaps=None) -> Figure:
     """Three stacked panels (one per axis) of one quantity for several models.
 
     ``series``, ``sigma`` and ``truth`` map a label (a model) to (m, 3) arrays; sigma draws a
     +-1 sigma band (dashed), truth a black dotted line. Values are multiplied by ``scale``.
+    ``gaps`` (k, 2): GNSS gaps on the same time axis, shaded, and lines broken across them.
     """
     fig, ax = _figure(3, 1)
+    if gaps is not None and len(gaps):  # every series shares t: break them all alike
+
+        def broken(d):
+            return {k: break_at_gaps(t, y, gaps)[1] for k, y in d.items()} if d else d
+
+        series, sigma, truth = broken(series), broken(sigma), broken(truth)
+        t = break_at_gaps(t, np.zeros(len(t)), gaps)[0]
     for i in range(3):
         a = ax[i, 0]
+        if gaps is not None and len(gaps):
+            shade_gaps(a, gaps, label=i == 0)
         for j, (name, y) in enumerate(series.items()):
             c = MODEL_COLORS[j % len(MODEL_COLORS)]
             a.plot(t, y[:, i] * scale, lw=0.7, color=c, label=name)
@@ -87,10 +126,14 @@ def components_figure(t, series: dict, ylabel: str, title: str, sigma: dict | No
     return fig
 
 
-def nees_figure(nees_df, title="Navigation consistency (run-averaged NEES / 9)") -> Figure:
-    """ANEES per epoch for each model with its two-sided 95 % chi-square band."""
+def nees_figure(nees_df, title="Navigation consistency (run-averaged NEES / 9)",
+                gaps=None) -> Figure:
+    """ANEES per epoch for each model with its two-sided 95 % chi-square band; ``gaps``
+    (k, 2) s: GNSS gaps, shaded."""
     fig, ax = _figure(1, 1, height=3.0)
     a = ax[0, 0]
+    if gaps is not None and len(gaps):
+        shade_gaps(a, gaps)
     for j, (name, g) in enumerate(nees_df.groupby("model", sort=False)):
         c = MODEL_COLORS[j % len(MODEL_COLORS)]
         a.semilogy(g["t_s"], g["anees_nav"], lw=0.7, color=c, label=name)
@@ -139,8 +182,10 @@ def model_figures(results: dict, run: int, models, out_dir: Path, per_model: boo
         if not all("nav_err" in s for s in res.values()):
             continue
         tag = group[0] if per_model else "models"
-        t = next(iter(res.values()))["t_s"]
-        tg = next(iter(res.values()))["gnss_t_s"]
+        first = next(iter(res.values()))
+        t = first["rec_t_s"] if "rec_t_s" in first else first["t_s"]
+        tg = first["gnss_t_s"]
+        gaps = first.get("gaps")
         specs: list[tuple] = []
         if len(tg):
             specs += [
@@ -177,7 +222,7 @@ def model_figures(results: dict, run: int, models, out_dir: Path, per_model: boo
             labels = ("roll", "pitch", "heading") if "attitude" in name else (
                 ("x", "y", "z") if name in ("gyro_drift", "accel_bias") else ("north", "east", "down"))
             fig = components_figure(tt, series, ylabel, f"{title} (run {run})", sigma=sigma,
-                                    truth=truth, labels=labels, scale=scale)
+                                    truth=truth, labels=labels, scale=scale, gaps=gaps)
             path = Path(out_dir) / f"{name}_{tag}"
             save(fig, path)
             written.append(path.with_suffix(".png"))
@@ -208,7 +253,9 @@ def study_figures(spec, tables: dict, out_dir: Path) -> list[Path]:
         save(trajectory_figure(*track), out_dir / "trajectory")
         written.append(out_dir / "trajectory.png")
     if len(tables["nees"]):
-        save(nees_figure(tables["nees"]), out_dir / "nees")
+        first = min(tables["results"], key=lambda k: k[1], default=None)
+        gaps = None if first is None else tables["results"][first]["series"].get("gaps")
+        save(nees_figure(tables["nees"], gaps=gaps), out_dir / "nees")
         written.append(out_dir / "nees.png")
     if spec.seeds > 1:
         save(distribution_figure(tables["runs"], DIST_METRICS), out_dir / "distributions")

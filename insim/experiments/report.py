@@ -27,6 +27,15 @@ ACCURACY_ROWS = [
     ("mean NEES / 9", "nees_nav", 1.0, "-"),
     ("mean NIS / 3", "nis", 1.0, "-"),
 ]
+OUTAGE_ROWS = [
+    ("position RMS error, GNSS aided", "aided_pos_rms_m", 100.0, "cm"),
+    ("position RMS error in outages", "outage_pos_rms_m", 100.0, "cm"),
+    ("worst position error in outages", "outage_pos_max_m", 100.0, "cm"),
+    ("worst position error at an outage's end", "outage_pos_end_m", 100.0, "cm"),
+    ("worst velocity error in outages", "outage_vel_max_mps", 100.0, "cm/s"),
+    ("worst heading error in outages", "outage_heading_max_deg", 1.0, "deg"),
+]
+"""Rows the accuracy table adds when the scored window has GNSS outages."""
 
 
 def _fmt(v: float, unit: str) -> str:
@@ -40,7 +49,9 @@ def _fmt(v: float, unit: str) -> str:
 def accuracy_table(summary: pd.DataFrame) -> pd.DataFrame:
     """Per model: mean over runs with its 95 % interval, in the paper's units."""
     rows = []
-    for label, col, scale, unit in ACCURACY_ROWS:
+    gaps = "outage_s_mean" in summary and bool(np.nanmax(summary["outage_s_mean"].to_numpy(float),
+                                                         initial=0.0) > 0)
+    for label, col, scale, unit in ACCURACY_ROWS + (OUTAGE_ROWS if gaps else []):
         if f"{col}_mean" not in summary:
             continue
         row = {"quantity": label, "unit": unit}
@@ -116,19 +127,48 @@ def status_lines(runs: pd.DataFrame, summary: pd.DataFrame, excluded: bool = Fal
     return lines
 
 
+def coverage_lines(runs: pd.DataFrame, outages: pd.DataFrame, skip_s: float,
+                   max_listed: int = 6) -> list[str]:
+    """The console's account of GNSS coverage: epochs used and, when the scored window has
+    gaps, the free-inertial spans (of the first run; the simulated ones are the same in
+    every run) with the worst position error at their ends."""
+    if "gnss_epochs" not in runs:
+        return []
+    epochs = runs["gnss_epochs"].to_numpy(float)
+    used = (f"{int(epochs.min())}" if epochs.min() == epochs.max()
+            else f"{int(epochs.min())}-{int(epochs.max())}")
+    line = f"GNSS: {used} epochs used per run, scored from {skip_s:g} s"
+    if not len(outages):
+        return [line + ", no outage in the scored window"]
+    first = outages[outages.seed == outages.seed.min()]
+    spans = first.drop_duplicates(["start_s", "end_s"])
+    total = float(spans["duration_s"].sum())
+    listed = ", ".join(f"{r.start_s:.1f}-{r.end_s:.1f} s" for r in spans.head(max_listed).itertuples())
+    more = f" and {len(spans) - max_listed} more" if len(spans) > max_listed else ""
+    lines = [line + f"; FREE-INERTIAL (no GNSS) for {total:.1f} s: {listed}{more} "
+             "(outages.csv; scored in the outage rows below)"]
+    worst = outages.groupby("model", sort=False)["pos_end_m"].max()
+    lines.append("  worst position error at an outage's end: "
+                 + ", ".join(f"{m} {v:.3g} m" for m, v in worst.items()))
+    return lines
+
+
 def console_summary(spec, tables: dict, out_dir: Path) -> str:
     acc = accuracy_table(tables["summary"])
     s = tables["summary"]
     lines = [f"insim {spec.name}: {spec.seeds} runs x {len(spec.models)} models -> {out_dir}",
              *status_lines(tables["runs"], s, getattr(spec, "exclude_inconsistent", False)),
+             *coverage_lines(tables["runs"], tables.get("outages", pd.DataFrame()), spec.skip_s),
              "", "mean over runs [95 % BCa bootstrap interval]:", markdown(acc)]
     if len(tables["compare"]):
         lines += ["", "paired differences (a - b), 95 % CI:"] + compare_lines(tables["compare"])
     nees = tables["nees"]
     if len(nees):
+        nees = nees[(nees.t_s >= spec.skip_s) & nees.anees_nav.notna()]
+    if len(nees):
         inside = nees.assign(ok=(nees.anees_nav >= nees.lo95) & (nees.anees_nav <= nees.hi95))
         frac = inside.groupby("model", sort=False)["ok"].mean()
-        lines += ["", "epochs with ANEES inside its 95 % band: "
+        lines += ["", f"epochs after {spec.skip_s:g} s with ANEES inside its 95 % band: "
                   + ", ".join(f"{m} {100 * v:.0f} %" for m, v in frac.items())]
     return "\n".join(lines)
 

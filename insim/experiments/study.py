@@ -38,6 +38,7 @@ class StudySpec:
     export: dict | None = None  # export options for kind == export
     imu_datasheet: dict | None = None
     exclude_inconsistent: bool = False  # leave inconsistent runs out of the means (see montecarlo)
+    rate_hz: float = 10.0  # record and scoring rate (metrics.rate_hz), GNSS epochs always included
 
 
 def fingerprint(spec: StudySpec, model: str) -> str:

@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from ..base import earth
-from ..base.records import NAV_LLA, NAV_QUAT, NAV_SIZE, NAV_VEL, Measurements
+from ..base.records import NAV_LLA, NAV_QUAT, NAV_SIZE, NAV_VEL, Measurements, record_indices
 from ..base.rotations import quat_mult, quat_normalize_into, quat_to_dcm, rotvec_to_quat
 from . import kalman, measurements
 from .error_state import (
@@ -246,12 +246,21 @@ def divergence(P, nav, z):
 
 
 @njit(cache=True)
-def record(j, nav, P, est, rec):
-    """Write record ``j`` of ``rec = (index, nav (m, 10), P (m, n, n), est (m, n))``."""
-    _, out_nav, out_P, out_est = rec
+def record(j, jf, nav, P, est, rec):
+    """Write record ``j`` of ``rec = (index (m,), epoch (m,), nav (m, 10), P_att (m, 3, 3),
+    var (m, n), est (m, n), P (f, n, n))``: every variance and the attitude covariance at
+    every record, the full covariance (as its ``jf``-th) only at epoch records. Returns the
+    next ``jf``."""
+    _, epoch, out_nav, out_Patt, out_var, out_est, out_P = rec
     out_nav[j] = nav
-    out_P[j] = P
+    out_Patt[j] = P[6:9, 6:9]
+    for i in range(P.shape[0]):
+        out_var[j, i] = P[i, i]
     out_est[j] = est
+    if epoch[j]:
+        out_P[jf] = P
+        return jf + 1
+    return jf
 
 
 @njit(cache=True)
@@ -277,10 +286,10 @@ def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout):
     H, R = np.zeros((3, n)), np.zeros((3, 3))
     C, comp, inc, sums = np.zeros((3, 3)), np.zeros((5, 3)), new_increments(), new_sums()
     compensation(est, blk_off, blk_q, comp)
-    T, count, jg, jr, first = 0.0, 0, 0, 0, True
+    T, count, jg, jr, jf, first = 0.0, 0, 0, 0, 0, True
     n_g, n_rec, n_samples = len(g_t), len(rec_idx), dth_m.shape[0]
     if n_rec > 0 and rec_idx[0] == 0:
-        record(0, nav, P, est, rec)
+        jf = record(0, jf, nav, P, est, rec)
         jr = 1
     for k in range(n_samples):
         t_start, t_end = imu_t[k], imu_t[k + 1]
@@ -295,9 +304,13 @@ def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout):
                              sums, C)
                 first = False
                 frac_done = frac
-            if frac >= 1.0 - 1e-12 and not upd:
+            end = frac >= 1.0 - 1e-12 and not upd
+            if end:
                 count += 1
-            if (upd or count >= cov_every or k == n_samples - 1) and T > 0.0:
+            # P is propagated every cov_every samples, before each update and before each
+            # record, so a record holds the covariance of its own time
+            due = end and jr < n_rec and rec_idx[jr] == k + 1
+            if (upd or due or count >= cov_every or k == n_samples - 1) and T > 0.0:
                 if close_interval(nav, est, T, sums, blocks, FT, Phi, w1):
                     compensation(est, blk_off, blk_q, comp)
                 kalman.propagate(P, Phi, FT, qc, T, w1, w2)
@@ -315,7 +328,7 @@ def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout):
             if frac >= 1.0 - 1e-12 and not (jg < n_g and g_t[jg] <= t_end + 1e-9 * dt):
                 break  # the epoch closed the interval
         while jr < n_rec and rec_idx[jr] == k + 1:
-            record(jr, nav, P, est, rec)
+            jf = record(jr, jf, nav, P, est, rec)
             jr += 1
     return STATUS_OK, n_samples, jg, REASON_NONE, -1, 0.0
 
@@ -337,23 +350,31 @@ def _message(reason: int, state: int, value: float, t: float) -> str:
 class Solution:
     """What one filter run returns.
 
-    At record times (``time`` (m,), by default the GNSS epochs or 1 Hz; ``record_index`` (m,)
-    the IMU sample index of each record): ``lla``, ``vel_n``
-    (m, 3), ``q_bn`` (m, 4), ``P`` (m, n, n) after any update at that time, ``sensor``
-    (m, n) the accumulated sensor/lever-arm estimates (zeros in the navigation slots).
+    At the records (``time`` (m,) s, ``record_index`` (m,) their IMU sample indices; by
+    default a 10 Hz grid with every GNSS epoch, :func:`insim.base.records.record_indices`):
+    ``lla``, ``vel_n`` (m, 3), ``q_bn`` (m, 4), every state's variance ``var`` (m, n) and the
+    attitude-error covariance ``P_att`` (m, 3, 3) (for Euler-angle sigmas), after any update
+    at that time, and ``sensor`` (m, n) the accumulated sensor/lever-arm estimates (zeros in
+    the navigation slots). The full covariance ``P`` (f, n, n) is kept at the epoch records
+    only (the GNSS epochs and a 1 Hz grid; ``epoch`` (m,) marks them, :attr:`epoch_rows`
+    gives their positions), which keeps a long 10 Hz record small: 21 MB per flight hour
+    for the 27 states of m15.
     At GNSS epochs (``gnss_time`` (g,)): ``innovation`` (g, 3) in m (NED), its covariance
     ``S`` (g, 3, 3) and the post-update ``residual`` (g, 3). ``status`` is ``"ok"`` or
     ``"diverged"`` and ``message`` says which divergence test tripped and when (as scipy's
     ``OdeResult`` does; empty when ok); ``diverged`` is ``status == "diverged"``, and
-    ``n_records`` tells how many records are valid then.
+    ``n_records`` tells how many records are valid then (the first ``n_records``).
     """
 
     model: FilterModel
     time: np.ndarray
     record_index: np.ndarray
+    epoch: np.ndarray
     lla: np.ndarray
     vel_n: np.ndarray
     q_bn: np.ndarray
+    P_att: np.ndarray
+    var: np.ndarray
     P: np.ndarray
     sensor: np.ndarray
     gnss_time: np.ndarray
@@ -371,7 +392,13 @@ class Solution:
 
     @property
     def sigma(self):
-        return np.sqrt(np.einsum("kii->ki", self.P))
+        """Standard deviation (m, n) of every state at the records."""
+        return np.sqrt(self.var)
+
+    @property
+    def epoch_rows(self) -> np.ndarray:
+        """Positions (f,) of the epoch records among the records (the rows of ``P``)."""
+        return np.flatnonzero(self.epoch)
 
     def estimate(self, quantity: str, process: str | None = None) -> np.ndarray:
         """Estimates (m, 3) of a sensor quantity: summed over all its blocks if no process."""
@@ -386,8 +413,12 @@ class Solution:
         return out
 
 
-def run(model: FilterModel, measurements: Measurements, record_index=None,
-        cov_every: int = 25) -> Solution:
+RECORD_HZ = 10.0
+"""Default record rate (Hz) of :func:`run` (``metrics.rate_hz`` of a study)."""
+
+
+def run(model: FilterModel, measurements: Measurements, rate_hz: float = RECORD_HZ,
+        record_index=None, epoch=None, cov_every: int = 25) -> Solution:
     """Run the filter over one run's measurements.
 
     Parameters
@@ -396,9 +427,13 @@ def run(model: FilterModel, measurements: Measurements, record_index=None,
     measurements : Measurements
         IMU sample times and increments, GNSS antenna positions with their sds, the nominal
         lever arm and the initial navigation estimate (what a filter may see, nothing else).
-    record_index : IMU sample indices (0..n) at which to record; default: the sample nearest
-        each GNSS epoch, or every second without GNSS.
-    cov_every : covariance propagation every this many IMU samples (and at each update).
+    rate_hz : record rate (Hz): records on that grid and at every GNSS epoch
+        (:func:`insim.base.records.record_indices`), unless ``record_index`` is given.
+    record_index : IMU sample indices (0..n) at which to record, instead of the grid.
+    epoch : (m,) bool, the records that keep the full covariance; default with
+        ``record_index``: all of them.
+    cov_every : covariance propagation every this many IMU samples (and at each update and
+        each record).
     """
     if cov_every < 1:
         raise ValueError("`cov_every` must be a positive integer")
@@ -411,16 +446,18 @@ def run(model: FilterModel, measurements: Measurements, record_index=None,
         raise ValueError("`time` must increase")
     gnss_time = np.ascontiguousarray(m_.gnss.time, float)
     if record_index is None:
-        if len(gnss_time):
-            record_index = nearest_index(time, gnss_time)
-        else:
-            step = max(int(round(1.0 / np.median(np.diff(time)))), 1)
-            record_index = np.arange(0, n + 1, step)
-    record_index = np.unique(np.clip(np.asarray(record_index, np.int64), 0, n))
+        record_index, epoch = record_indices(time, gnss_time, rate_hz)
+    record_index = np.asarray(record_index, np.int64)
+    if record_index.ndim != 1 or np.any(np.diff(record_index) <= 0) or (
+            len(record_index) and (record_index[0] < 0 or record_index[-1] > n)):
+        raise ValueError(f"`record_index` must be increasing sample indices in [0, {n}]")
+    epoch = np.ones(len(record_index), bool) if epoch is None else np.asarray(epoch, bool)
+    if epoch.shape != record_index.shape:
+        raise ValueError("`epoch` must have one flag per record")
     off, qid, pid, tau, qc, P0 = model.arrays()
-    ns, m, g = model.n_states, len(record_index), len(gnss_time)
-    rec = (record_index, np.full((m, NAV_SIZE), np.nan), np.full((m, ns, ns), np.nan),
-           np.full((m, ns), np.nan))
+    ns, m, g, f = model.n_states, len(record_index), len(gnss_time), int(epoch.sum())
+    rec = (record_index, epoch, np.full((m, NAV_SIZE), np.nan), np.full((m, 3, 3), np.nan),
+           np.full((m, ns), np.nan), np.full((m, ns), np.nan), np.full((f, ns, ns), np.nan))
     gout = (np.full((g, 3), np.nan), np.full((g, 3, 3), np.nan), np.full((g, 3), np.nan))
     gnss = (gnss_time, np.ascontiguousarray(m_.gnss.lla, float),
             np.ascontiguousarray(m_.gnss.sd_ned, float))
@@ -430,16 +467,11 @@ def run(model: FilterModel, measurements: Measurements, record_index=None,
     diverged = status == STATUS_DIVERGED
     n_valid = int(np.sum(record_index <= k_done)) if diverged else m
     message = _message(reason, state, value, float(gnss_time[jg])) if diverged else ""
-    _, out_nav, out_P, out_est = rec
-    return Solution(model, time[record_index], record_index, out_nav[:, NAV_LLA],
-                    out_nav[:, NAV_VEL], out_nav[:, NAV_QUAT], out_P, out_est, gnss_time, *gout,
-                    diverged, n_valid, "diverged" if diverged else "ok", message)
-
-
-def nearest_index(time: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Index of the sample of ``time`` (sorted) nearest to each of ``t``."""
-    i = np.clip(np.searchsorted(time, t), 1, len(time) - 1)
-    return np.where(np.abs(time[i - 1] - t) <= np.abs(time[i] - t), i - 1, i)
+    _, _, out_nav, out_Patt, out_var, out_est, out_P = rec
+    return Solution(model, time[record_index], record_index, epoch, out_nav[:, NAV_LLA],
+                    out_nav[:, NAV_VEL], out_nav[:, NAV_QUAT], out_Patt, out_var, out_P, out_est,
+                    gnss_time, *gout, diverged, n_valid, "diverged" if diverged else "ok",
+                    message)
 
 
 @njit(cache=True)

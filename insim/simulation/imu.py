@@ -17,6 +17,13 @@ sample, the Gauss-Markov process follows ``x_k = exp(-dt/tau) x_{k-1} + w_k`` wi
 white noise adds ``N sqrt(dt)`` of standard deviation to each increment. The bias used for
 the interval ending at sample k is its value at k.
 
+Memory is bounded for any record length: :func:`simulate` generates the processes and the
+measured increments in chunks, carrying each process's state (the random walk's and the
+Gauss-Markov process's last value, the quantiser's running sum) from chunk to chunk, and
+keeps the true bias processes only at the intervals asked for. Every random process draws
+from its own child generator, consecutively chunk after chunk, so a realisation does not
+depend on the chunk size, and switching one process on or off leaves the others unchanged.
+
 References
 ----------
 .. [1] C. F. Van Loan, "Computing integrals involving the matrix exponential", IEEE TAC
@@ -29,20 +36,32 @@ References
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..base.sensors import ImuSpec, SensorSpec
 
+CHUNK = 1 << 16
+"""Default number of IMU intervals :func:`simulate` generates at a time (about 1.5 MB per
+(chunk, 3) temporary); the result does not depend on it."""
+
 
 @dataclass
 class SensorErrors:
     """One realisation of a triad's errors.
 
-    ``bias`` (n, 3) total bias at each sample (rad/s or m/s^2); ``bias_const``, ``bias_rw``,
-    ``bias_gm`` its parts (n, 3) (``bias_const`` broadcast); ``scale`` (3,); ``misalign``
-    (3, 3) with zero diagonal.
+    Attributes
+    ----------
+    bias_const : (3,) turn-on bias (rad/s or m/s^2).
+    bias_rw, bias_gm : (r, 3) random-walk and Gauss-Markov parts of the bias at the intervals
+        ``rows`` (the value used for interval k is its value at k).
+    scale : (3,) scale-factor errors.
+    misalign : (3, 3) non-orthogonality, zero diagonal.
+    rows : (r,) sorted interval indices whose values ``bias_rw`` and ``bias_gm`` hold, or
+        None when they hold every interval (r = n, row k is interval k). :meth:`index` maps
+        interval indices to rows.
     """
 
     bias_const: np.ndarray
@@ -50,57 +69,24 @@ class SensorErrors:
     bias_gm: np.ndarray
     scale: np.ndarray
     misalign: np.ndarray
+    rows: np.ndarray | None = None
 
     @property
     def bias(self) -> np.ndarray:
+        """Total bias (r, 3) at the held rows."""
         return self.bias_const + self.bias_rw + self.bias_gm
 
-
-def random_walk(n: int, q: float, dt: float, rng: np.random.Generator, x0=None) -> np.ndarray:
-    """Random walk (n, 3) with PSD ``q`` (variance ``q dt`` per step), starting at ``x0``."""
-    x0 = np.zeros(3) if x0 is None else np.asarray(x0, float)
-    if q == 0:
-        return np.broadcast_to(x0, (n, 3)).copy()
-    steps = rng.standard_normal((n, 3)) * np.sqrt(q * dt)
-    steps[0] = 0.0
-    return x0 + np.cumsum(steps, axis=0)
-
-
-def gauss_markov(n: int, sd: float, tau: float, dt: float, rng: np.random.Generator,
-                 x0=None) -> np.ndarray:
-    """First-order Gauss-Markov (n, 3), exact discretisation, stationary start by default."""
-    if sd == 0:
-        return np.zeros((n, 3))
-    from scipy.signal import lfilter
-
-    a = np.exp(-dt / tau)
-    w = rng.standard_normal((n, 3)) * sd * np.sqrt(1 - a * a)
-    w[0] = rng.standard_normal(3) * sd if x0 is None else np.asarray(x0, float)
-    return lfilter([1.0], [1.0, -a], w, axis=0)
-
-
-def draw_errors(spec: SensorSpec, n: int, dt: float, rng: np.random.Generator) -> SensorErrors:
-    """Draw one realisation of a triad's bias processes, scale factor and misalignment."""
-    const = rng.standard_normal(3) * spec.bias_sd
-    rw = random_walk(n, spec.rw**2, dt, rng)
-    gm = gauss_markov(n, spec.gm_sd, spec.gm_tau, dt, rng)
-    scale = rng.standard_normal(3) * spec.scale_sd
-    M = rng.standard_normal((3, 3)) * spec.misalign_sd
-    np.fill_diagonal(M, 0.0)
-    return SensorErrors(const, rw, gm, scale, M)
-
-
-def corrupt(increments: np.ndarray, err: SensorErrors, spec: SensorSpec, dt: float,
-            rng: np.random.Generator) -> np.ndarray:
-    """Measured increments (n, 3) from exact ones: scale, misalignment, bias, noise, LSB."""
-    A = np.diag(1.0 + err.scale) + err.misalign
-    out = increments @ A.T + err.bias * dt
-    if spec.white > 0:
-        out += rng.standard_normal(out.shape) * (spec.white * np.sqrt(dt))
-    if spec.quantum > 0:
-        q = np.round(np.cumsum(out, axis=0) / spec.quantum) * spec.quantum
-        out = np.diff(q, axis=0, prepend=np.zeros((1, 3)))
-    return out
+    def index(self, k) -> np.ndarray:
+        """Rows of ``bias_rw`` / ``bias_gm`` holding intervals ``k``; ValueError if one is not held."""
+        k = np.asarray(k)
+        if self.rows is None:
+            return k
+        if k.size == 0:
+            return np.zeros(k.shape, np.intp)
+        pos = np.minimum(np.searchsorted(self.rows, k), max(len(self.rows) - 1, 0))
+        if len(self.rows) == 0 or np.any(self.rows[pos] != k):
+            raise ValueError("interval indices not held by these errors (see `rows`)")
+        return pos
 
 
 @dataclass
@@ -111,23 +97,249 @@ class ImuErrors:
     accel: SensorErrors
 
 
-def simulate(dtheta, dv, spec: ImuSpec, dt: float, rng: np.random.Generator):
+class _RandomWalk:
+    """Random walk with PSD ``q`` in consecutive chunks: ``x_0 = x0``, ``x_k = x_{k-1} + s_k``,
+    ``s_k ~ N(0, q dt)``; one (m, 3) draw per chunk (m - 1 for the first), so the sequence does
+    not depend on the chunk sizes."""
+
+    def __init__(self, q: float, dt: float, rng: np.random.Generator, x0=None):
+        self.sd = math.sqrt(q * dt)
+        self.rng = rng
+        self.x0 = np.zeros(3) if x0 is None else np.asarray(x0, float)
+        self.last: np.ndarray | None = None
+
+    def next(self, m: int) -> np.ndarray:
+        x = np.empty((m, 3))
+        if self.sd == 0:
+            x[:] = self.x0
+            return x
+        if self.last is None:
+            x[0] = self.x0
+            self.rng.standard_normal(out=x[1:])
+            x[1:] *= self.sd
+        else:
+            self.rng.standard_normal(out=x)
+            x *= self.sd
+            x[0] += self.last
+        np.cumsum(x, axis=0, out=x)
+        self.last = x[-1].copy()
+        return x
+
+
+class _GaussMarkov:
+    """First-order Gauss-Markov in consecutive chunks: ``x_0 = x0``,
+    ``x_k = a x_{k-1} + w_k``, ``a = exp(-dt/tau)``, ``Var w = sd^2 (1 - a^2)``; the filter
+    state (``a`` times the last value) is carried to the next chunk."""
+
+    def __init__(self, sd: float, tau: float, dt: float, rng: np.random.Generator, x0):
+        self.sd = sd
+        self.a = math.exp(-dt / tau)
+        self.c = sd * math.sqrt(-math.expm1(-2 * dt / tau))  # sd sqrt(1 - a^2)
+        self.rng = rng
+        self.x0 = np.asarray(x0, float)
+        self.last: np.ndarray | None = None
+
+    def next(self, m: int) -> np.ndarray:
+        if self.sd == 0:
+            return np.zeros((m, 3))
+        from scipy.signal import lfilter
+
+        w = np.empty((m, 3))
+        if self.last is None:
+            w[0] = self.x0
+            self.rng.standard_normal(out=w[1:])
+            w[1:] *= self.c
+            zi = np.zeros((1, 3))
+        else:
+            self.rng.standard_normal(out=w)
+            w *= self.c
+            zi = self.a * self.last[None, :]
+        x, _ = lfilter([1.0], [1.0, -self.a], w, axis=0, zi=zi)
+        self.last = x[-1].copy()
+        return x
+
+
+class _Measure:
+    """Measured increments from exact ones, chunk after chunk, writing into ``out``:
+    ``x A^T + b dt`` plus white noise, then quantisation of the running sum, whose
+    unquantised value and last quantised value are carried between chunks so the output is
+    the difference of the quantised running sum however the record is chunked."""
+
+    def __init__(self, err: SensorErrors, spec: SensorSpec, dt: float, rng: np.random.Generator):
+        self.A = np.diag(1.0 + err.scale) + err.misalign
+        self.const = err.bias_const
+        self.dt = dt
+        self.white = spec.white * math.sqrt(dt)
+        self.quantum = spec.quantum
+        self.rng = rng
+        self.sum = np.zeros(3)  # running sum of the unquantised increments
+        self.q_last = np.zeros(3)  # its quantised value at the last sample
+
+    def __call__(self, x: np.ndarray, rw: np.ndarray, gm: np.ndarray, out: np.ndarray) -> None:
+        A = self.A
+        # x @ A.T evaluated per element, so a row's value does not depend on the chunk's blocking
+        np.multiply(x[:, 0:1], A[:, 0], out=out)
+        out += x[:, 1:2] * A[:, 1]
+        out += x[:, 2:3] * A[:, 2]
+        b = self.const + rw
+        b += gm
+        b *= self.dt
+        out += b
+        if self.white > 0:
+            w = self.rng.standard_normal(out.shape)
+            w *= self.white
+            out += w
+        if self.quantum > 0:
+            out[0] += self.sum
+            s = np.cumsum(out, axis=0)
+            self.sum = s[-1].copy()
+            s /= self.quantum
+            np.round(s, out=s)
+            s *= self.quantum
+            np.subtract(s[1:], s[:-1], out=out[1:])
+            out[0] = s[0] - self.q_last
+            self.q_last = s[-1].copy()
+
+
+def _streams(rng: np.random.Generator) -> list[np.random.Generator]:
+    """A triad's independent child generators: constants (turn-on bias, scale, misalignment,
+    Gauss-Markov start, always all drawn in that order), random-walk steps, Gauss-Markov
+    driving noise, white noise."""
+    return rng.spawn(4)
+
+
+def _constants(spec: SensorSpec, rng: np.random.Generator):
+    """Turn-on bias (3,), scale (3,), misalignment (3, 3) and the Gauss-Markov start (3,)."""
+    const = rng.standard_normal(3) * spec.bias_sd
+    scale = rng.standard_normal(3) * spec.scale_sd
+    M = rng.standard_normal((3, 3)) * spec.misalign_sd
+    np.fill_diagonal(M, 0.0)
+    gm0 = rng.standard_normal(3) * spec.gm_sd
+    return const, scale, M, gm0
+
+
+def random_walk(n: int, q: float, dt: float, rng: np.random.Generator, x0=None) -> np.ndarray:
+    """Random walk (n, 3) with PSD ``q`` (variance ``q dt`` per step), starting at ``x0``
+    (zero by default); draws ``n - 1`` steps from ``rng`` (none if ``q`` is zero)."""
+    return _RandomWalk(q, dt, rng, x0).next(n) if n else np.zeros((0, 3))
+
+
+def gauss_markov(n: int, sd: float, tau: float, dt: float, rng: np.random.Generator,
+                 x0=None) -> np.ndarray:
+    """First-order Gauss-Markov (n, 3), exact discretisation, starting at ``x0`` or, by
+    default, in its stationary distribution (drawn first from ``rng``, then the ``n - 1``
+    driving-noise steps)."""
+    if sd == 0:
+        return np.zeros((n, 3))
+    if x0 is None:
+        x0 = rng.standard_normal(3) * sd
+    return _GaussMarkov(sd, tau, dt, rng, x0).next(n) if n else np.zeros((0, 3))
+
+
+def draw_errors(spec: SensorSpec, n: int, dt: float, rng: np.random.Generator) -> SensorErrors:
+    """Draw one realisation of a triad's bias processes (n, 3), scale factor and misalignment.
+
+    Uses the first three of the triad's child streams (:func:`_streams` of ``rng``): the
+    same errors :func:`simulate` draws for a triad generator ``rng``.
+    """
+    r_const, r_rw, r_gm, _ = _streams(rng)
+    const, scale, M, gm0 = _constants(spec, r_const)
+    rw = random_walk(n, spec.rw**2, dt, r_rw)
+    gm = gauss_markov(n, spec.gm_sd, spec.gm_tau, dt, r_gm, x0=gm0)
+    return SensorErrors(const, rw, gm, scale, M)
+
+
+def corrupt(increments: np.ndarray, err: SensorErrors, spec: SensorSpec, dt: float,
+            rng: np.random.Generator, chunk: int = CHUNK) -> np.ndarray:
+    """Measured increments (n, 3) from exact ones: scale, misalignment, bias, noise, LSB.
+
+    ``err`` must hold every interval (``rows`` None); the white noise is drawn from ``rng``.
+    """
+    if err.rows is not None:
+        raise ValueError("`corrupt` needs the errors at every interval (`rows` None)")
+    x = np.asarray(increments, float)
+    out = np.empty(x.shape)
+    measure = _Measure(err, spec, dt, rng)
+    for s in range(0, len(x), chunk):
+        e = min(s + chunk, len(x))
+        measure(x[s:e], err.bias_rw[s:e], err.bias_gm[s:e], out[s:e])
+    return out
+
+
+def _check_keep(keep, n: int) -> np.ndarray | None:
+    if keep is None:
+        return None
+    k = np.asarray(keep)
+    if k.ndim != 1 or not (np.issubdtype(k.dtype, np.integer) or k.size == 0):
+        raise ValueError("`keep` must be a 1-D array of interval indices")
+    k = k.astype(np.intp)  # a copy, shared read-only by both triads' `rows`
+    if k.size and (k[0] < 0 or k[-1] >= n or np.any(np.diff(k) <= 0)):
+        raise ValueError(f"`keep` must be sorted unique interval indices in [0, {n})")
+    k.flags.writeable = False
+    return k
+
+
+def _simulate_triad(x: np.ndarray, spec: SensorSpec, dt: float, rng: np.random.Generator,
+                    keep: np.ndarray | None, chunk: int) -> tuple[np.ndarray, SensorErrors]:
+    n = len(x)
+    r_const, r_rw, r_gm, r_white = _streams(rng)
+    const, scale, M, gm0 = _constants(spec, r_const)
+    rows = n if keep is None else len(keep)
+    err = SensorErrors(const, np.zeros((rows, 3)), np.zeros((rows, 3)), scale, M, keep)
+    rw_proc = _RandomWalk(spec.rw**2, dt, r_rw)
+    gm_proc = _GaussMarkov(spec.gm_sd, spec.gm_tau, dt, r_gm, gm0)
+    measure = _Measure(err, spec, dt, r_white)
+    out = np.empty((n, 3))
+    for s in range(0, n, chunk):
+        e = min(s + chunk, n)
+        rw, gm = rw_proc.next(e - s), gm_proc.next(e - s)
+        if keep is None:
+            err.bias_rw[s:e], err.bias_gm[s:e] = rw, gm
+        else:
+            i0, i1 = np.searchsorted(keep, [s, e])
+            err.bias_rw[i0:i1], err.bias_gm[i0:i1] = rw[keep[i0:i1] - s], gm[keep[i0:i1] - s]
+        measure(x[s:e], rw, gm, out[s:e])
+    return out, err
+
+
+def simulate(dtheta, dv, spec: ImuSpec, dt: float, rng: np.random.Generator, keep=None,
+             chunk: int = CHUNK) -> tuple[np.ndarray, np.ndarray, ImuErrors]:
     """Measured increments and the true errors for exact increments (n, 3) each.
 
-    Independent child generators are spawned for the gyro and accelerometer processes so
-    that switching one process on or off leaves the other's draws unchanged.
+    Parameters
+    ----------
+    dtheta, dv : (n, 3) exact angular and velocity increments.
+    spec : the IMU's error spec; dt : the IMU interval in s.
+    rng : the generator; two children are spawned from it, for the gyro and the
+        accelerometer, so that switching one triad's process on or off leaves the other's
+        draws unchanged. Each triad's child is split in turn (:func:`_streams`) into
+        streams for the constants, the random-walk steps, the Gauss-Markov driving noise
+        and the white noise, each drawn chunk after chunk, so a process switched on or off
+        leaves the others' draws unchanged too.
+    keep : None (keep the bias processes at every interval) or sorted unique interval
+        indices (r,) in [0, n): the returned ``bias_rw`` and ``bias_gm`` are then (r, 3),
+        their values at those intervals, and ``rows`` is ``keep``.
+    chunk : intervals generated at a time; the memory beyond the outputs and the kept errors
+        is a few (chunk, 3) arrays. The result does not depend on it (bit for bit).
 
     Returns
     -------
     dtheta_meas, dv_meas : (n, 3) ndarray
     errors : ImuErrors
     """
-    n = len(dtheta)
+    dtheta, dv = np.asarray(dtheta, float), np.asarray(dv, float)
+    if dtheta.ndim != 2 or dtheta.shape[1] != 3 or dv.shape != dtheta.shape:
+        raise ValueError(f"`dtheta` and `dv` must both be (n, 3), got {dtheta.shape} and {dv.shape}")
+    if not dt > 0:
+        raise ValueError(f"`dt` must be positive, got {dt}")
+    chunk = int(chunk)
+    if chunk < 1:
+        raise ValueError(f"`chunk` must be a positive integer, got {chunk}")
+    keep = _check_keep(keep, len(dtheta))
     rg, ra = rng.spawn(2)
-    eg = draw_errors(spec.gyro, n, dt, rg)
-    ea = draw_errors(spec.accel, n, dt, ra)
-    return (corrupt(dtheta, eg, spec.gyro, dt, rg), corrupt(dv, ea, spec.accel, dt, ra),
-            ImuErrors(eg, ea))
+    dtheta_meas, eg = _simulate_triad(dtheta, spec.gyro, dt, rg, keep, chunk)
+    dv_meas, ea = _simulate_triad(dv, spec.accel, dt, ra, keep, chunk)
+    return dtheta_meas, dv_meas, ImuErrors(eg, ea)
 
 
 def allan_deviation(rate: np.ndarray, dt: float, taus=None):

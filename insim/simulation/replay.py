@@ -17,7 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..base.records import NAV_LLA, NAV_QUAT, NAV_VEL, GnssMeasurements, Measurements, pack
+from ..base.records import (
+    NAV_LLA,
+    NAV_QUAT,
+    NAV_VEL,
+    GnssMeasurements,
+    Measurements,
+    pack,
+    record_indices,
+)
 from ..base.rotations import dcm_to_euler, euler_to_dcm, quat_to_dcm, wrap_angle
 from ..formats.logs import (
     HEIGHT_RANGE_M,
@@ -144,14 +152,26 @@ class ReplaySpec:
 
 
 @functools.lru_cache(maxsize=2)
-def replay_scenario(spec: ReplaySpec):
-    """The :class:`~insim.simulation.scenario.Scenario` of a log (cached per process)."""
+def replay_scenario(spec: ReplaySpec, rate_hz: float | None = None):
+    """The :class:`~insim.simulation.scenario.Scenario` of a log (cached per process).
 
+    The reference, if any, is interpolated at the records of ``rate_hz``
+    (:func:`insim.base.records.record_indices`, as a filter run at that rate records), or at
+    every IMU sample when None. A log with no GNSS epoch in the replayed window is refused
+    (:class:`~insim.formats.logs.DataError` naming the GNSS file): a replay is an aided run.
+    """
     log = read_log(spec.imu, spec.gnss, spec.reference, spec.start_s, spec.end_s, spec.rate_hz)
+    t = log.imu_time
+    inside = (log.gnss_time >= t[0]) & (log.gnss_time <= t[-1])
+    if not np.any(inside):
+        raise DataError(f"{spec.gnss}: no GNSS epoch inside the replayed IMU span "
+                        f"[{t[0]:.3f}, {t[-1]:.3f}] s (`data.start_s` / `data.end_s` select it)")
+    index = None if rate_hz is None else record_indices(t, log.gnss_time, rate_hz)[0]
+    at = t if index is None else t[index]
     truth = None
     if log.ref_time is not None:
-        lla, vel, rph = interpolate_reference(log, log.imu_time)
-        truth = Truth(log.imu_time, lla, vel, rph, None, None)
+        lla, vel, rph = interpolate_reference(log, at)
+        truth = Truth(at, lla, vel, rph, None, None)
     if spec.init is not None:
         lla0, vel0, rph0 = np.reshape(np.asarray(spec.init, float), (3, 3))
         nav0 = pack(lla0, vel0, euler_to_dcm(rph0))
@@ -162,7 +182,7 @@ def replay_scenario(spec: ReplaySpec):
     meas = GnssMeasurements(log.gnss_time, log.gnss_lla, log.gnss_sd)
     return Scenario(None, 0, 0, Measurements(log.imu_time, log.dtheta, log.dv, meas,
                                              np.asarray(spec.lever_arm_b, float), nav0),
-                    Reference(truth))
+                    Reference(truth, index=index))
 
 
 def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 10.0,
@@ -183,8 +203,8 @@ def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 1
     idx = np.arange(0, len(m.time), step)
     if idx[-1] != len(m.time) - 1:
         idx = np.append(idx, len(m.time) - 1)
-    tr = ref.truth
-    write_reference(paths["reference"], tr.time[idx], tr.lla[idx], tr.vel_n[idx], tr.rph[idx])
+    tr, r = ref.truth, ref.rows(idx)
+    write_reference(paths["reference"], tr.time[r], tr.lla[r], tr.vel_n[r], tr.rph[r])
     lla0, vel0 = m.nav0[NAV_LLA], m.nav0[NAV_VEL]
     rph0 = dcm_to_euler(quat_to_dcm(m.nav0[NAV_QUAT]))
     init = {"lat_deg": float(np.degrees(lla0[0])), "lon_deg": float(np.degrees(lla0[1])),

@@ -6,8 +6,11 @@ independent streams for the IMU errors, the GNSS errors and the initial errors, 
 never depend on worker count, backend or the order runs are computed in. Every filter model
 run on a scenario sees the same measurements (common random numbers).
 
-The truth trajectory and its exact increments do not depend on the seed and are cached per
-process (:func:`truth_for`).
+The exact increments of the truth trajectory do not depend on the seed and are cached per
+process (:func:`truth_for`). A scenario built for a study keeps its truth (trajectory and
+sensor errors) only at the samples the runs are scored at (``rate_hz`` of :func:`build`,
+:func:`insim.base.records.record_indices`), so the memory of a long flight is the measured
+increments plus a 10 Hz record, not the truth at the IMU rate.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..base import earth
-from ..base.records import Measurements, pack
+from ..base.records import Measurements, pack, record_indices
 from ..base.rotations import euler_to_dcm, rotvec_to_dcm
 from ..base.sensors import ImuSpec
 from . import gnss, imu
@@ -65,8 +68,9 @@ class ScenarioSpec:
 class Reference:
     """The truth of a run, which only the analysis layer reads.
 
-    ``truth`` (:class:`insim.simulation.trajectory.Truth` at the IMU sample times, or None for a
-    log without reference); ``imu_errors`` the true sensor errors (None for a log);
+    ``truth`` (:class:`insim.simulation.trajectory.Truth`, or None for a log without
+    reference) at the IMU samples ``index`` (k,) (None: at every sample); ``imu_errors``
+    the true sensor errors (None for a log), held at the intervals their ``rows`` say;
     ``lever_arm_b`` (3,) the true lever arm (None for a log); ``init_error`` (9,) the true
     initial navigation errors (None for a log).
     """
@@ -75,6 +79,18 @@ class Reference:
     imu_errors: imu.ImuErrors | None = None
     lever_arm_b: np.ndarray | None = None
     init_error: np.ndarray | None = None
+    index: np.ndarray | None = None
+
+    def rows(self, index) -> np.ndarray:
+        """Rows of ``truth`` at IMU sample indices ``index``; ValueError if one is not held."""
+        index = np.asarray(index, np.int64)
+        if self.index is None:
+            return index
+        r = np.clip(np.searchsorted(self.index, index), 0, len(self.index) - 1)
+        if np.any(self.index[r] != index):
+            raise ValueError("the reference holds no truth at some of the requested samples "
+                             "(build the scenario with the study's record rate)")
+        return r
 
 
 @dataclass
@@ -94,15 +110,57 @@ class Scenario:
         return self.measurements.time
 
 
-@functools.lru_cache(maxsize=4)
-def _cached(traj: TrajectorySpec, rate_hz: float):
-    tr = traj.build()
-    return tr, exact_imu(tr, rate_hz)
+@dataclass(frozen=True)
+class ExactIncrements:
+    """The IMU sample times ``time`` (n + 1,) s of a trajectory and its exact increments
+    ``dtheta``, ``dv`` (n, 3) (rad, m/s) over the interval ending at ``time[k + 1]``."""
+
+    time: np.ndarray
+    dtheta: np.ndarray
+    dv: np.ndarray
+
+    @property
+    def dt(self) -> float:
+        return float(self.time[1] - self.time[0])
 
 
-def truth_for(spec: ScenarioSpec):
-    """(trajectory, Truth) for a spec, computed once per process."""
-    return _cached(spec.trajectory, float(spec.imu_rate_hz))
+CACHE_MAX_SAMPLES = 2_250_000
+"""Flights of at most this many IMU samples (2.5 h at 250 Hz, 110 MB of increments) keep
+their exact increments cached per process; longer ones recompute them for every run, so a
+worker's memory stays proportional to one run's measurements."""
+
+
+@functools.lru_cache(maxsize=2)
+def _trajectory(traj: TrajectorySpec):
+    return traj.build()
+
+
+def _increments(traj: TrajectorySpec, rate_hz: float) -> ExactIncrements:
+    truth = exact_imu(_trajectory(traj), rate_hz, states=False)
+    assert truth.dtheta is not None and truth.dv is not None
+    return ExactIncrements(truth.time, truth.dtheta, truth.dv)
+
+
+_cached_increments = functools.lru_cache(maxsize=2)(_increments)
+
+
+def truth_for(spec: ScenarioSpec) -> tuple:
+    """``(trajectory, ExactIncrements)`` of a spec: the trajectory is built once per
+    process, the increments too unless the flight is longer than :data:`CACHE_MAX_SAMPLES`
+    (the truth's position, velocity and attitude at chosen samples come from
+    :func:`truth_at`)."""
+    trajectory = _trajectory(spec.trajectory)
+    rate = float(spec.imu_rate_hz)
+    samples = (trajectory.end_time - trajectory.start_time) * rate
+    if samples <= CACHE_MAX_SAMPLES:
+        return trajectory, _cached_increments(spec.trajectory, rate)
+    return trajectory, _increments(spec.trajectory, rate)
+
+
+def truth_at(trajectory, time: np.ndarray, index: np.ndarray) -> Truth:
+    """The truth at IMU samples ``index`` of sample times ``time`` (no increments)."""
+    m = trajectory.motion(time[index])
+    return Truth(time[index], m.lla, m.vel_n, m.rph, None, None)
 
 
 def streams(seed: int, run: int):
@@ -118,16 +176,25 @@ def perturb_nav(lla, vel_n, C_bn, err):
     return pack(lla_est, vel_n + err[3:6], C_est)
 
 
-def build(spec: ScenarioSpec, seed: int, run: int) -> Scenario:
-    """Realise run ``run`` of a scenario spec under base seed ``seed``."""
-    trajectory, truth = truth_for(spec)
+def build(spec: ScenarioSpec, seed: int, run: int, rate_hz: float | None = None) -> Scenario:
+    """Realise run ``run`` of a scenario spec under base seed ``seed``.
+
+    ``rate_hz``: keep the truth at the records of that rate (the samples
+    :func:`insim.base.records.record_indices` gives for the run's GNSS epochs, which a filter
+    run at the same rate records at); None keeps it at every IMU sample.
+    """
+    trajectory, exact = truth_for(spec)
+    time = exact.time
     r_imu, r_gnss, r_init = streams(seed, run)
-    dtheta, dv, errors = imu.simulate(truth.dtheta, truth.dv, spec.imu, truth.dt, r_imu)
     nominal = np.asarray(spec.gnss.lever_arm_b, float)
     lever = nominal + r_init.standard_normal(3) * spec.lever_arm_sd
     meas = gnss.simulate(trajectory, spec.gnss, r_gnss, lever_arm_b=lever,
-                         t0=truth.time[0], t1=truth.time[-1])
+                         t0=time[0], t1=time[-1])
+    index = None if rate_hz is None else record_indices(time, meas.time, rate_hz)[0]
+    keep = None if index is None else np.unique(np.maximum(index - 1, 0))
+    dtheta, dv, errors = imu.simulate(exact.dtheta, exact.dv, spec.imu, exact.dt, r_imu, keep=keep)
+    truth = truth_at(trajectory, time, np.arange(len(time)) if index is None else index)
     init_error = r_init.standard_normal(9) * np.asarray(spec.nav_sd, float)
     nav0 = perturb_nav(truth.lla[0], truth.vel_n[0], euler_to_dcm(truth.rph[0]), init_error)
-    return Scenario(spec, seed, run, Measurements(truth.time, dtheta, dv, meas, nominal, nav0),
-                    Reference(truth, errors, lever, init_error))
+    return Scenario(spec, seed, run, Measurements(time, dtheta, dv, meas, nominal, nav0),
+                    Reference(truth, errors, lever, init_error, index))

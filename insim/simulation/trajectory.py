@@ -250,13 +250,22 @@ def _body_rates(lla, vel, acc, rph, rate, omega, f):
 
 
 def exact_imu(trajectory, rate_hz: float, start_time: float | None = None,
-              end_time: float | None = None) -> Truth:
+              end_time: float | None = None, chunk: int = 1 << 16,
+              states: bool = True) -> Truth:
     """Truth at ``rate_hz`` and exact IMU increments by 3-point Gauss-Legendre quadrature.
+
+    The trajectory is evaluated ``chunk`` intervals at a time (at their sample times and
+    Gauss nodes), filling the preallocated results, so the memory beyond the result is
+    bounded whatever the duration; the values do not depend on ``chunk``.
 
     Parameters
     ----------
     trajectory : object with ``start_time``, ``end_time`` and ``motion(t)``.
     rate_hz : IMU sample rate in Hz.
+    chunk : IMU intervals evaluated at a time.
+    states : False leaves out the position, velocity and attitude at the sample times
+        (``lla``, ``vel_n``, ``rph`` are then (0, 3)): the increments alone, for a caller
+        that wants the truth only at some samples (``trajectory.motion`` gives it there).
 
     Returns
     -------
@@ -270,11 +279,22 @@ def exact_imu(trajectory, rate_hz: float, start_time: float | None = None,
     n = int(math.floor((t1 - t0) / dt + 1e-9))
     if n < 2:
         raise ValueError("trajectory shorter than two IMU intervals")
+    chunk = max(int(chunk), 1)
     time = t0 + dt * np.arange(n + 1)
-    m = trajectory.motion(time)
-    tn = (time[:-1, None] + dt / 2 * (1 + GAUSS_NODES)).ravel()
-    omega, f = body_rates(trajectory.motion(tn))
+    ns = n + 1 if states else 0
+    lla, vel_n, rph = np.empty((ns, 3)), np.empty((ns, 3)), np.empty((ns, 3))
+    dtheta, dv = np.empty((n, 3)), np.empty((n, 3))
+    offsets = dt / 2 * (1 + GAUSS_NODES)
     w = GAUSS_WEIGHTS * dt / 2
-    dtheta = np.einsum("nkj,k->nj", omega.reshape(n, 3, 3), w)
-    dv = np.einsum("nkj,k->nj", f.reshape(n, 3, 3), w)
-    return Truth(time, m.lla, m.vel_n, m.rph, dtheta, dv)
+    for s in range(0, n, chunk):
+        e = min(s + chunk, n)
+        if states:
+            se = e + 1 if e == n else e  # the last chunk also takes the final sample time
+            m = trajectory.motion(time[s:se])
+            lla[s:se], vel_n[s:se], rph[s:se] = m.lla, m.vel_n, m.rph
+            del m
+        tn = (time[s:e, None] + offsets).ravel()
+        omega, f = body_rates(trajectory.motion(tn))
+        dtheta[s:e] = np.einsum("nkj,k->nj", omega.reshape(e - s, 3, 3), w)
+        dv[s:e] = np.einsum("nkj,k->nj", f.reshape(e - s, 3, 3), w)
+    return Truth(time, lla, vel_n, rph, dtheta, dv)
