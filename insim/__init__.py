@@ -36,10 +36,10 @@ Plain-Python use::
     from insim.simulation import scenario
     from insim.analysis import metrics
     spec = scenario.ScenarioSpec()
-    sc = scenario.build(spec, seed=0, run=0)        # sc.measurements, sc.reference
+    sc = scenario.build(spec, seed=0, run=0, rate_hz=10)  # truth kept at the 10 Hz records
     model = error_state.build_model("m12", error_state.PAPER_MODELS["m12"], spec.imu,
                                     spec.nav_sd, spec.lever_arm_sd)
-    sol = ekf.run(model, sc.measurements)
+    sol = ekf.run(model, sc.measurements, rate_hz=10)      # records at 10 Hz and GNSS epochs
     row, _ = metrics.run_metrics(sol, sc, skip_s=300)
 
 References

@@ -34,8 +34,10 @@ ROLL, PITCH, HEADING = range(3)
 @dataclass
 class Errors:
     """Per-record errors of a run. ``time`` (m,); ``nav`` (m, 9) = [dr_n m, dv_n m/s, phi rad];
-    ``rph`` (m, 3) roll, pitch, heading errors (rad, wrapped); ``state`` (m, n) the full
-    error state (sensor parts truth minus estimate); ``valid`` (m,) bool."""
+    ``rph`` (m, 3) roll, pitch, heading errors (rad, wrapped); ``state`` (f, n) the full
+    error state (sensor parts truth minus estimate) at the epoch records
+    (:attr:`insim.navigation.ekf.Solution.epoch_rows`, where the full covariance is);
+    ``valid`` (m,) bool."""
 
     time: np.ndarray
     nav: np.ndarray
@@ -141,7 +143,8 @@ def errors(solution, scenario) -> Errors:
     if truth is None:
         m = len(solution.time)
         return Errors(solution.time, np.full((m, N_NAV), np.nan), np.full((m, 3), np.nan),
-                      np.full((m, solution.model.n_states), np.nan), np.arange(m) < solution.n_records)
+                      np.full((len(solution.epoch_rows), solution.model.n_states), np.nan),
+                      np.arange(m) < solution.n_records)
     idx = solution.record_index
     m = len(idx)
     valid = np.arange(m) < solution.n_records
@@ -155,8 +158,10 @@ def errors(solution, scenario) -> Errors:
     drph = dcm_to_euler(np.nan_to_num(C_e)) - rph_t
     drph = wrap_angle(drph)
     nav = np.column_stack([dr, dv, phi])
-    state = true_sensor_state(solution, scenario, idx) - solution.sensor
-    state[:, NAV] = nav
+    rows = solution.epoch_rows
+    state = true_sensor_state(solution, scenario, idx[rows])
+    state -= solution.sensor[rows]
+    state[:, NAV] = nav[rows]
     return Errors(solution.time, nav, np.where(valid[:, None], drph, np.nan), state, valid)
 
 
@@ -209,7 +214,7 @@ def full_nees(solution, err: Errors) -> np.ndarray:
     out = np.full(len(err.time), np.nan)
     rows = solution.epoch_rows
     v = err.valid[rows]
-    out[rows[v]] = nees(err.state[rows[v]], solution.P if v.all() else solution.P[v])
+    out[rows[v]] = nees(err.state[v], solution.P if v.all() else solution.P[v])
     return out
 
 
@@ -233,17 +238,21 @@ def euler_sigma(solution) -> np.ndarray:
     """Filter sigmas (m, 3) of roll, pitch, heading in rad, from the phi covariance.
 
     ``C_est = (I - [phi x]) C`` rotates the estimate by -phi in n, so the Euler errors are
-    ``-E^-1 phi`` with ``E`` the Euler-rate-to-n-frame-rate matrix of z-y-x angles.
+    ``-E^-1 phi`` with ``E`` the Euler-rate-to-n-frame-rate matrix of z-y-x angles, whose
+    inverse is, with theta the pitch and psi the heading::
+
+        E^-1 = [[cos psi / cos theta, sin psi / cos theta, 0],
+                [-sin psi,            cos psi,             0],
+                [tan theta cos psi,   tan theta sin psi,   1]]
     """
     rph = dcm_to_euler(np.nan_to_num(solution.C_bn))
     th, ps = rph[:, PITCH], rph[:, HEADING]
-    z = np.zeros_like(th)
-    E = np.stack([np.stack([np.cos(th) * np.cos(ps), -np.sin(ps), z], -1),
-                  np.stack([np.cos(th) * np.sin(ps), np.cos(ps), z], -1),
-                  np.stack([-np.sin(th), z, z + 1], -1)], -2)
-    Ei = np.linalg.inv(E)
-    cov = Ei @ solution.P_att @ np.swapaxes(Ei, -1, -2)
-    return np.sqrt(np.einsum("kii->ki", cov))
+    c, s_, ct, tt = np.cos(ps), np.sin(ps), np.cos(th), np.tan(th)
+    z, one = np.zeros_like(th), np.ones_like(th)
+    Ei = np.stack([np.stack([c / ct, s_ / ct, z], -1),
+                   np.stack([-s_, c, z], -1),
+                   np.stack([tt * c, tt * s_, one], -1)], -2)
+    return np.sqrt(np.einsum("kij,kjl,kil->ki", Ei, solution.P_att, Ei))
 
 
 def _finite(x) -> np.ndarray:
@@ -346,7 +355,7 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
     t_rel = err.time - t0
     w = (t_rel >= skip_s) & err.valid
     e_nav = nav_nees(solution, err)
-    sig = solution.sigma
+    sig = np.sqrt(solution.var[:, :6])  # position and velocity sds
     esig = euler_sigma(solution)
     nis_v = nis(solution)
     nis_ok = np.isfinite(nis_v)

@@ -40,6 +40,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..base.sensors import ImuSpec, SensorSpec
 
@@ -159,6 +160,23 @@ class _GaussMarkov:
         return x
 
 
+_NO_NOISE = np.zeros((0, 3))
+
+
+@njit(cache=True)
+def _measure(x, A, const, rw, gm, dt, w, white, out):
+    """``out = x A^T + (const + rw + gm) dt + white w`` row by row (``w`` empty: no noise);
+    one pass, and a row's value does not depend on how the record is chunked."""
+    noise = w.shape[0] > 0
+    for k in range(x.shape[0]):
+        for i in range(3):
+            v = x[k, 0] * A[i, 0] + x[k, 1] * A[i, 1] + x[k, 2] * A[i, 2]
+            v += (const[i] + rw[k, i] + gm[k, i]) * dt
+            if noise:
+                v += w[k, i] * white
+            out[k, i] = v
+
+
 class _Measure:
     """Measured increments from exact ones, chunk after chunk, writing into ``out``:
     ``x A^T + b dt`` plus white noise, then quantisation of the running sum, whose
@@ -176,19 +194,8 @@ class _Measure:
         self.q_last = np.zeros(3)  # its quantised value at the last sample
 
     def __call__(self, x: np.ndarray, rw: np.ndarray, gm: np.ndarray, out: np.ndarray) -> None:
-        A = self.A
-        # x @ A.T evaluated per element, so a row's value does not depend on the chunk's blocking
-        np.multiply(x[:, 0:1], A[:, 0], out=out)
-        out += x[:, 1:2] * A[:, 1]
-        out += x[:, 2:3] * A[:, 2]
-        b = self.const + rw
-        b += gm
-        b *= self.dt
-        out += b
-        if self.white > 0:
-            w = self.rng.standard_normal(out.shape)
-            w *= self.white
-            out += w
+        w = self.rng.standard_normal(out.shape) if self.white > 0 else _NO_NOISE
+        _measure(x, self.A, self.const, rw, gm, self.dt, w, self.white, out)
         if self.quantum > 0:
             out[0] += self.sum
             s = np.cumsum(out, axis=0)

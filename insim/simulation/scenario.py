@@ -124,10 +124,11 @@ class ExactIncrements:
         return float(self.time[1] - self.time[0])
 
 
-CACHE_MAX_SAMPLES = 2_250_000
-"""Flights of at most this many IMU samples (2.5 h at 250 Hz, 110 MB of increments) keep
-their exact increments cached per process; longer ones recompute them for every run, so a
-worker's memory stays proportional to one run's measurements."""
+CACHE_MAX_SAMPLES = 1_000_000
+"""Flights of at most this many IMU samples (1.1 h at 250 Hz, 48 MB of increments) keep
+their exact increments cached per process (computing them costs about 40 % of a run of
+three models); longer ones recompute them for every run, so a worker's memory stays about
+one run's measurements and records: below 150 MB per flight hour."""
 
 
 @functools.lru_cache(maxsize=2)
