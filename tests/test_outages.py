@@ -241,3 +241,51 @@ def test_a_replay_without_any_gnss_epoch_is_an_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no GNSS epoch" in err[0] and "gnss" in err[0]
     assert not (tmp_path / "out" / "runs").exists()
+
+
+# --- solution files ---------------------------------------------------------------------------
+def test_solution_files(study):
+    """The figure run's solution of every model under solutions/, .nav (reference layout in
+    the first 11 columns, then sds and sensor estimates) and CSV with the same numbers;
+    the first 11 columns read back as a reference trajectory and agree with the stored
+    solution."""
+    from insim.formats import logs, solutions
+
+    spec, t, out = study
+    for model in spec.models:
+        nav = out / "solutions" / f"{model}_forward_00000.nav"
+        csv = nav.with_suffix(".csv")
+        assert nav.exists() and csv.exists()
+        assert not (out / "solutions" / f"{model}_forward_00001.nav").exists()  # not a figure run
+        table = pd.read_csv(csv)
+        quantities = [q for q in solutions.SENSOR_UNITS
+                      if f"est_{q}" in t["results"][(model, 0)]["series"]]
+        assert list(table.columns) == solutions.columns(quantities)
+        text = np.loadtxt(nav)
+        np.testing.assert_allclose(text, table.to_numpy(float), rtol=0, atol=0)
+        s = t["results"][(model, 0)]["series"]
+        keep = s["rec_epoch"].astype(bool)
+        assert len(table) == keep.sum()  # the epoch records: GNSS epochs, 1 Hz in the gap
+        gap = (table.time_s > 119.0) & (table.time_s < 150.0)
+        assert gap.sum() == 30  # the outage is in the solution too
+        np.testing.assert_allclose(np.radians(table.lat_deg), s["sol_lla"][keep, 0], atol=1e-13)
+        np.testing.assert_allclose(table.sd_n_m, s["sigma"][keep, 0], rtol=1e-5)
+        np.testing.assert_allclose(table.gyro_bias_z_deg_per_h,
+                                   s["est_gyro_bias"][keep, 2] / 4.84813681109536e-06, rtol=1e-7)
+        ref = out / f"{model}_ref.txt"
+        np.savetxt(ref, text[:, :11], fmt="%.12g")
+        back = logs.read_reference(ref)
+        np.testing.assert_allclose(back.lla[:, 0], s["sol_lla"][keep, 0], atol=1e-12)
+
+
+def test_a_replay_writes_its_solution_at_the_record_rate(tmp_path):
+    paths = _exported(tmp_path)
+    out = tmp_path / "replay"
+    spec = cli.compose_spec(["experiment=replay", f"data.scenario={paths['scenario']}",
+                             "imu.rate_hz=100", "progress=false", "figures=false", "models=[m6]",
+                             "compare=[]"])
+    t = montecarlo.run_study(spec, out, note=None)
+    (nav, csv) = t["solutions"]
+    table = pd.read_csv(csv)
+    assert nav.name == "m6_forward_00000.nav" and len(table) == 2001  # 200 s at 10 Hz
+    assert table.time_s.iloc[-1] == pytest.approx(200.0)

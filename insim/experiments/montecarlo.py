@@ -72,6 +72,8 @@ from scipy import stats
 
 from ..analysis import metrics
 from ..base.records import nearest_index
+from ..base.rotations import dcm_to_euler
+from ..formats.solutions import write_solution
 from ..navigation import ekf as nav_filter
 from ..navigation.error_state import N_NAV, QUANTITIES
 from ..simulation import scenario
@@ -95,9 +97,10 @@ STATUS_COLUMNS = ["status", "reason"]
 """The last columns of ``runs.csv``: the run's verdict, ok | inconsistent | diverged, and why
 (:func:`insim.analysis.metrics.consistency_verdict`)."""
 NON_METRICS = {"model", "seed", "diverged", "n_states", "base_seed", *STATUS_COLUMNS}
-RESULTS_VERSION = 3
+RESULTS_VERSION = 4
 """Layout of the stored results; a stored result of another version is recomputed (2: rows
-carry ``status`` and ``reason``; 3: records at ``metrics.rate_hz`` with outages scored).
+carry ``status`` and ``reason``; 3: records at ``metrics.rate_hz`` with outages scored; 4:
+the figure runs carry the navigation solution).
 Bump it whenever ``run_task``'s rows or series change."""
 BOOTSTRAP_RESAMPLES = 9999
 """Resamples of the BCa bootstrap intervals of ``summary.csv``."""
@@ -122,10 +125,11 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
     :data:`GAP_COLUMNS`. With ``track``: the flown ground track for the flight figure,
     ``track_t_s`` (k,) s and ``track_lla`` (k, 3) rad/rad/m at about 1 Hz
     (:func:`insim.analysis.metrics.flown_track`). With ``full`` (the figure runs), at every
-    record (``rec_t_s`` (m,), ``metrics.rate_hz``): errors, sigmas, and per sensor quantity
-    of the model its total estimate ``est_<q>``, sd ``sd_<q>`` and, when the truth is
-    known, its total truth ``true_<q>``; at the GNSS epochs innovations and residuals (all
-    (m, 3) or (g, 3), SI units).
+    record (``rec_t_s`` (m,), ``metrics.rate_hz``; ``rec_epoch`` (m,) marks the epoch
+    records; ``t0_s`` the start time): the solution ``sol_lla``, ``sol_vel_n``, ``sol_rph``,
+    errors, sigmas, and per sensor quantity of the model its total estimate ``est_<q>``, sd
+    ``sd_<q>`` and, when the truth is known, its total truth ``true_<q>``; at the GNSS epochs
+    innovations and residuals (all (m, 3) or (g, 3), SI units).
     """
     rows = sol.epoch_rows
     nis_rec = np.full(len(sol.time), np.nan)
@@ -143,7 +147,9 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
         return out
     err = row_series["err"]
     out.update(
-        rec_t_s=row_series["t_s"], nav_err=err.nav, rph_err=err.rph, sigma=sol.sigma,
+        t0_s=np.float64(sc.time[0]), rec_epoch=sol.epoch, sol_lla=sol.lla, sol_vel_n=sol.vel_n,
+        sol_rph=dcm_to_euler(np.nan_to_num(sol.C_bn)), rec_t_s=row_series["t_s"], nav_err=err.nav,
+        rph_err=err.rph, sigma=sol.sigma,
         rph_sigma=metrics.euler_sigma(sol), innovation=sol.innovation,
         innovation_sd=np.sqrt(np.einsum("kii->ki", sol.S)), residual=sol.residual)
     truth = metrics.true_sensor_state(sol, sc, sol.record_index)
@@ -665,8 +671,39 @@ def tables(spec: StudySpec, out_dir: Path) -> dict[str, pd.DataFrame]:
     return t
 
 
+SOLUTION_PASS = "forward"
+"""The pass in the names of the solution files (a smoother will add ``smoothed``)."""
+
+
+def write_solutions(spec: StudySpec, results: dict, out_dir: Path) -> list[Path]:
+    """Write ``solutions/<model>_<pass>_<run>.nav`` and ``.csv``
+    (:func:`insim.formats.solutions.write_solution`) for every stored result that carries
+    the solution (the figure runs; a replay's one run). A replay writes every record
+    (``metrics.rate_hz``); a simulated study its epoch records (the GNSS epochs, 1 Hz inside
+    gaps), which keeps the files of a long study small. Times are the run's own (a log's
+    GPS seconds). Diverged records are left out. Returns the paths written."""
+    written = []
+    for (model, run), res in sorted(results.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+        s = res["series"]
+        if "sol_lla" not in s:
+            continue
+        keep = np.isfinite(s["sol_lla"][:, 0])
+        if spec.replay is None:
+            keep &= s["rec_epoch"].astype(bool)
+        sensors = {q: (s[f"est_{q}"][keep], s[f"sd_{q}"][keep]) for q in QUANTITIES
+                   if f"est_{q}" in s}
+        stem = Path(out_dir) / "solutions" / f"{model}_{SOLUTION_PASS}_{run:05d}"
+        written += write_solution(
+            stem, s["rec_t_s"][keep] + float(s["t0_s"]), s["sol_lla"][keep], s["sol_vel_n"][keep],
+            s["sol_rph"][keep], s["sigma"][keep][:, :3], s["sigma"][keep][:, 3:6],
+            s["rph_sigma"][keep], sensors)
+    return written
+
+
 def run_study(spec: StudySpec, out_dir: Path, note: Note | None = _stderr_note) -> dict:
-    """Execute what is missing and write the tables; returns them (see :func:`tables`).
+    """Execute what is missing, write the tables and the solution files
+    (:func:`write_solutions`); returns the tables (see :func:`tables`) with ``"solutions"``,
+    the solution paths.
 
     Holds the run directory's lock throughout (:class:`~insim.experiments.rundir.RunDirLock`,
     re-entrant: the ``insim`` command already holds it). A stored result found unreadable
@@ -679,12 +716,14 @@ def run_study(spec: StudySpec, out_dir: Path, note: Note | None = _stderr_note) 
     with RunDirLock(out_dir):
         execute(spec, out_dir, note)  # checks again, now under the lock
         try:
-            return tables(spec, out_dir)
+            t = tables(spec, out_dir)
         except DamagedResults as e:
             if note is not None:
                 _note_files(note, e.paths, "cannot be read", "cannot be read")
             execute(spec, out_dir, note, redo=e.keys)
-            return tables(spec, out_dir)
+            t = tables(spec, out_dir)
+        t["solutions"] = write_solutions(spec, t["results"], out_dir)
+        return t
 
 
 # --- the run directory around a study -------------------------------------------------------
