@@ -208,6 +208,8 @@ def insim(*args):
 
 SHORT = ["trajectory.duration_s=300", "trajectory.lead_in_s=20", "imu.rate_hz=100", "seed=7",
          "metrics.skip_s=60", "progress=false", "figures=false"]
+REPLAY = ["imu.rate_hz=100", "metrics.skip_s=60", "progress=false", "figures=false"]
+"""SHORT's keys that act in a replay (a simulation key given to a replay is an error)."""
 
 
 @pytest.fixture(scope="module")
@@ -232,7 +234,7 @@ def test_export_then_replay_gives_the_direct_errors(tmp_path, fmt, exported):
     r = insim("seeds=1", *SHORT, f"hydra.run.dir={direct}")
     assert r.returncode == 0, r.stderr
     replay = tmp_path / "replay"
-    r = insim("experiment=replay", f"data.scenario={exp / 'scenario.yaml'}", *SHORT,
+    r = insim("experiment=replay", f"data.scenario={exp / 'scenario.yaml'}", *REPLAY,
               f"hydra.run.dir={replay}")
     assert r.returncode == 0, r.stderr
     a = pd.read_csv(direct / "runs.csv")
@@ -246,7 +248,7 @@ def test_replay_without_reference_reports_innovations(tmp_path, exported):
     meta = datasets.read_scenario_yaml(exported / "scenario.yaml")
     init = ",".join(f"{k}:{v}" for k, v in meta["init"].items())
     r = insim("experiment=replay", f"data.imu={exported / 'imu.txt'}", f"data.gnss={exported / 'gnss.txt'}",
-              f"+data.init={{{init}}}", *SHORT, f"hydra.run.dir={tmp_path}")
+              f"+data.init={{{init}}}", *REPLAY, f"hydra.run.dir={tmp_path}")
     assert r.returncode == 0, r.stderr
     runs = pd.read_csv(tmp_path / "runs.csv")
     assert runs.pos_rms_m.isna().all()
@@ -260,7 +262,7 @@ def test_replay_of_a_bad_file_stops_before_work(tmp_path, exported):
     bad.write_text("\n".join(lines) + "\n")
     out = tmp_path / "never"
     r = insim("experiment=replay", f"data.scenario={exported / 'scenario.yaml'}", f"data.imu={bad}",
-              *SHORT, f"hydra.run.dir={out}")
+              *REPLAY, f"hydra.run.dir={out}")
     assert r.returncode == 2
     line = r.stderr.strip()
     assert line.startswith("insim: error: `data.imu`:") and f"{bad}:100:" in line

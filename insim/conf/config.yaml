@@ -25,6 +25,12 @@
 # rate, and at every update), metrics.skip_s (RMS and mean NEES over the records after this
 # time), metrics.rate_hz (record and scoring rate; GNSS epochs always included, so outages
 # are scored), data (experiment=replay), export (experiment=export).
+# gnss.sd_scale (default 1) multiplies a replayed log's GNSS sds (R = (sd_scale sd)^2); it must
+# be 1 in a simulation, whose gnss.sd_*_m are both the simulated noise and the filter's R.
+# A replay (experiment=replay) takes its flight and GNSS from the log: gnss.outages cut its
+# epochs, gnss.rate_hz given decimates them, gnss.sd_*_m given replace the file's sds, and a
+# simulation key given to it (seed, trajectory.*, gnss.gm_*, gnss.offset_s, export.*) is an
+# error; see conf/experiment/replay.yaml.
 defaults:
   - insim_schema            # the schema: every key with its type and default
   - hydra: default          # Hydra's own settings (conf/hydra/default.yaml)

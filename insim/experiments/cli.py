@@ -4,15 +4,18 @@ Before Hydra creates any run or sweep directory, the command line is parsed as H
 it and the configuration composed as Hydra will compose it (same search path, including
 ``--config-dir DIR`` and ``hydra.searchpath``, same overrides, Hydra's own included) and
 validated, so a bad value stops the command with exit status 2 and one line on stderr naming
-the key, and nothing is written. In a multirun (``-m``) the sweep is expanded with Hydra's
-own override parser and basic sweeper (comma lists, ``range()``, ``choice()``, ``glob()``,
-``hydra.sweeper.params``) and every job is validated before the first one runs; the line
-names the job's overrides and the key. insim instantiates nothing named by a configuration:
-:func:`check_no_foreign_code` refuses Hydra callbacks, any ``_target_`` other than the
-documented launchers and the basic sweeper, logging classes outside :mod:`logging`, and
-environment variables that load code. Hydra's own settings (run and sweep directories, job
-name, the ``--help`` header) are the group ``conf/hydra/default.yaml``; the schema every key
-is typed by is registered by :mod:`insim.conf` when Hydra reads it.
+the key, and nothing is written. The keys the user gave (command line, own experiment file:
+:func:`given_keys`) go to the validation with the configuration: a replay refuses the
+simulation keys given to it and acts on some keys only when given. In a multirun (``-m``)
+the sweep is expanded with Hydra's own override parser and basic sweeper (comma lists,
+``range()``, ``choice()``, ``glob()``, ``hydra.sweeper.params``) and every job is validated
+before the first one runs; the line names the job's overrides and the key. insim
+instantiates nothing named by a configuration: :func:`check_no_foreign_code` refuses Hydra
+callbacks, any ``_target_`` other than the documented launchers and the basic sweeper,
+logging classes outside :mod:`logging`, and environment variables that load code. Hydra's
+own settings (run and sweep directories, job name, the ``--help`` header) are the group
+``conf/hydra/default.yaml``; the schema every key is typed by is registered by
+:mod:`insim.conf` when Hydra reads it.
 """
 
 from __future__ import annotations
@@ -230,6 +233,83 @@ def check_no_foreign_code(cfg) -> None:
             fail(f"hydra.job.env_set.{name}", "may not be set (it makes a process load code)")
 
 
+def _leaf_keys(prefix: str, value) -> list[str]:
+    """The dotted keys a value given at ``prefix`` sets: a mapping's leaves, else ``prefix``
+    (Hydra's own ``hydra`` node and a ``defaults`` list at the root are not keys of insim)."""
+    if isinstance(value, dict) and value:
+        out = []
+        for k, v in value.items():
+            if not prefix and k in ("hydra", "defaults"):
+                continue
+            out += _leaf_keys(f"{prefix}.{k}" if prefix else str(k), v)
+        return out
+    return [prefix] if prefix else []
+
+
+def _option_keys(repo, group: str, option: str) -> list[str]:
+    """The keys set by the option ``option`` of config group ``group`` (its file's body, at
+    its package)."""
+    from omegaconf import OmegaConf
+
+    result = repo.load_config(f"{group}/{option}")
+    if result is None:
+        return []
+    package = result.header.get("package")
+    prefix = "" if package == "_global_" else group.replace("/", ".") if package in (None, "_group_") \
+        else str(package)
+    return _leaf_keys(prefix, OmegaConf.to_container(result.config, resolve=False))
+
+
+def _user_experiment_keys(repo, choice: str) -> list[str]:
+    """The keys your own experiment file sets (one outside insim's package, e.g. in
+    ``--config-dir``): its body and the options its defaults list chooses. insim's own
+    presets give nothing."""
+    result = repo.load_config(f"experiment/{choice}")
+    if result is None or not str(result.path).startswith("file://"):
+        return []
+    keys = _option_keys(repo, "experiment", choice)
+    from hydra.core.default_element import GroupDefault
+
+    for d in result.defaults_list or []:
+        if isinstance(d, GroupDefault) and isinstance(d.value, str) and d.group:
+            group = d.group[1:] if d.group.startswith("/") else f"experiment/{d.group}"
+            if group != "hydra" and not group.startswith("hydra/"):
+                keys += _option_keys(repo, group, d.value)
+    return keys
+
+
+def given_keys(h) -> list[str]:
+    """The dotted keys the user gave to a composed run, in order: those set on the command
+    line (``key=value``, ``+key=value``, a mapping's leaves; a group choice such as
+    ``gnss=none`` gives the keys its file sets), then those set by your own experiment file
+    (:func:`_user_experiment_keys`). Not the schema's defaults, insim's presets or Hydra's
+    own keys. ``h`` is the composed configuration's ``hydra`` node (or
+    :meth:`hydra.core.hydra_config.HydraConfig.get`): its task overrides, choices and config
+    sources. See :func:`insim.experiments.config.validate`."""
+    from hydra._internal.config_repository import ConfigRepository
+    from hydra._internal.config_search_path_impl import ConfigSearchPathImpl
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    path = ConfigSearchPathImpl()
+    for source in h.runtime.config_sources:
+        path.append(source.provider, f"{source.schema}://{source.path}")
+    repo = ConfigRepository(config_search_path=path)
+    keys: list[str] = []
+    for o in OverridesParser.create().parse_overrides(list(h.overrides.task)):
+        if o.is_delete() or o.is_hydra_override():
+            continue
+        key, value = o.key_or_group, o.value()
+        if repo.group_exists(key):
+            if key != "experiment" and isinstance(value, str):
+                keys += _option_keys(repo, key, value)
+        else:
+            keys += _leaf_keys(key, value)
+    choice = (h.runtime.choices or {}).get("experiment")
+    if choice:
+        keys += _user_experiment_keys(repo, str(choice))
+    return list(dict.fromkeys(keys))
+
+
 def compose_spec(overrides: list[str], config_dir: str | None = None):
     """Compose the configuration of a single run as the ``insim`` command does and validate it.
 
@@ -245,7 +325,7 @@ def compose_spec(overrides: list[str], config_dir: str | None = None):
     with _hydra(_search_path(config_dir=config_dir)) as hydra:
         cfg = _compose(hydra, CONFIG_NAME, list(overrides))
     check_no_foreign_code(cfg)
-    return config.validate(cfg)
+    return config.validate(cfg, given_keys(cfg.hydra))
 
 
 def sweep_jobs(hydra, master) -> tuple[list[list[str]], set[str]]:
@@ -306,7 +386,7 @@ def prevalidate(argv: list[str]):
             if not multirun:
                 cfg = _compose(hydra, name, overrides)
                 check_no_foreign_code(cfg)
-                return config.validate(cfg)
+                return config.validate(cfg, given_keys(cfg.hydra))
             master = _compose(hydra, name, overrides, multirun=True)
             check_no_foreign_code(master)
             jobs, swept = sweep_jobs(hydra, master)
@@ -314,7 +394,7 @@ def prevalidate(argv: list[str]):
                 try:
                     cfg = _compose(hydra, name, list(master.hydra.overrides.hydra) + list(job))
                     check_no_foreign_code(cfg)
-                    config.validate(cfg)
+                    config.validate(cfg, given_keys(cfg.hydra))
                 except config.ConfigError as e:
                     varied = [o for o in job if o.partition("=")[0].lstrip("+~") in swept]
                     raise config.ConfigError(f"sweep job {i + 1} of {len(jobs)} ({' '.join(varied)}): {e}"
@@ -341,7 +421,7 @@ def launch(task: Callable, argv: list[str] | None = None, prog: str = "insim") -
     def _main(cfg):
         try:
             check_no_foreign_code(cfg)
-            spec = config.validate(cfg)
+            spec = config.validate(cfg, given_keys(HydraConfig.get()))
         except config.ConfigError as e:
             error(str(e))
         if spec.n_jobs != cfg.n_jobs:

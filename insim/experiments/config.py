@@ -17,6 +17,7 @@ import functools
 import importlib.util
 import os
 import typing
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -159,7 +160,7 @@ def typed(cfg: Any) -> DictConfig:
     return typing.cast(DictConfig, merged)
 
 
-def validate(cfg: Any) -> StudySpec:
+def validate(cfg: Any, given: Iterable[str] | None = None) -> StudySpec:
     """Check a composed configuration and build the :class:`StudySpec` it describes.
 
     Every key is checked in every experiment, used or not (the survey flight's keys with
@@ -167,13 +168,24 @@ def validate(cfg: Any) -> StudySpec:
     study reads (a trajectory file, a replay's logs) are read here, before any work; and the
     study's size is bounded (:func:`check_work`). ``n_jobs`` above the machine's cores is
     capped (:func:`workers`; the CLI says so).
+
+    ``given``: the dotted keys the user gave (on the command line or in their own experiment
+    file; :func:`insim.experiments.cli.given_keys`), in order; None (plain Python) means none
+    was given explicitly. A replay refuses a given simulation key
+    (:data:`~insim.experiments.config_groups.REPLAY_SIMULATION_KEYS`), and some keys act in a
+    replay only when given (:data:`~insim.experiments.config_groups.REPLAY_GIVEN_KEYS`:
+    ``gnss.rate_hz`` decimates the log's epochs, ``gnss.sd_*_m`` replace the file's sds);
+    see :class:`~insim.experiments.config_groups.GnssConf`.
     """
-    return validate_typed(typed(cfg))
+    return validate_typed(typed(cfg), given)
 
 
-def validate_typed(c: DictConfig) -> StudySpec:
+def validate_typed(c: DictConfig, given: Iterable[str] | None = None) -> StudySpec:
     """:func:`validate` of a configuration already merged into the schema (:func:`typed`)."""
+    given = list(given or ())
     check_run_options(c)
+    if c.kind == "replay":
+        groups.check_replay_keys(given)
     trajectory = groups.trajectory_spec(c.trajectory)
     imu_spec = groups.imu_spec(c.imu)
     tuning = groups.tuning_spec(c.tuning, c.imu)
@@ -196,6 +208,11 @@ def validate_typed(c: DictConfig) -> StudySpec:
         duration = c.trajectory.duration_s
         check(c.metrics.skip_s < duration, "metrics.skip_s",
               f"must be less than trajectory.duration_s ({duration}), got {c.metrics.skip_s}")
+    if c.kind != "replay":
+        check(c.gnss.sd_scale == 1.0, "gnss.sd_scale",
+              "scales a replayed log's GNSS standard deviations and must be 1 in a simulation (set "
+              f"gnss.sd_n_m / sd_e_m / sd_d_m: they are the simulated noise and the filter's R), "
+              f"got {c.gnss.sd_scale}")
 
     library = plain(c.model)
     models = groups.filter_models(list(c.models), library, tuning, nav_sd, float(c.gnss.lever_arm_sd_m))
@@ -206,7 +223,7 @@ def validate_typed(c: DictConfig) -> StudySpec:
     replay = None
     if c.kind == "replay":
         check(c.seeds == 1, "seeds", "must be 1 for a replay (a log is one realisation)")
-        replay, samples = groups.replay_spec(c.data, rate, c.gnss.lever_arm_m, c.metrics.skip_s)
+        replay, samples = groups.replay_spec(c.data, rate, c.gnss, c.metrics.skip_s, given)
         what = "the log"
     elif trajectory.kind == "file":
         try:
@@ -232,10 +249,33 @@ def validate_typed(c: DictConfig) -> StudySpec:
         cov_every=max(1, int(round(rate / c.filter.cov_rate_hz))),
         n_jobs=workers(int(c.n_jobs), c.dask_address), backend=c.backend, dask_address=c.dask_address,
         figures=bool(c.figures), progress=bool(c.progress), figure_runs=int(c.figure_runs),
-        config=_with_file_stamps(plain(c), replay), kind=c.kind, replay=replay,
+        config=_fingerprinted(plain(c), replay, given), kind=c.kind, replay=replay,
         export=export if c.kind == "export" else None,
         exclude_inconsistent=bool(c.metrics.exclude_inconsistent), rate_hz=float(c.metrics.rate_hz),
         imu_datasheet={"rate_hz": rate, "gyro": dict(c.imu.gyro), "accel": dict(c.imu.accel)})
+
+
+def _fingerprinted(cfg: dict, replay, given: list[str]) -> dict:
+    """The configuration as the study's fingerprint sees it (:func:`insim.experiments.study.fingerprint`
+    hashes it): ``gnss.sd_scale`` left out at its default of 1 (studies made before the key
+    existed keep their fingerprints); for a replay, what the given keys made of it that the
+    values alone do not say (``_replay``: the decimation rate, the replacing sds, a lever arm
+    given over a ``data.scenario``'s; a replay with ``gnss.sd_n_m=0.03`` given is not one with
+    the file's sds); and the files' stamps (:func:`_with_file_stamps`)."""
+    cfg = dict(cfg)
+    if cfg.get("gnss", {}).get("sd_scale") == 1.0:
+        cfg["gnss"] = {k: v for k, v in cfg["gnss"].items() if k != "sd_scale"}
+    if replay is not None:
+        extra: dict[str, Any] = {}
+        if replay.gnss_rate_hz is not None:
+            extra["gnss_rate_hz"] = replay.gnss_rate_hz
+        if any(v is not None for v in replay.sd_ned):
+            extra["sd_ned"] = list(replay.sd_ned)
+        if cfg.get("data", {}).get("scenario") and groups.key_in("gnss.lever_arm_m", given):
+            extra["lever_arm_b"] = list(replay.lever_arm_b)
+        if extra:
+            cfg["_replay"] = extra
+    return _with_file_stamps(cfg, replay)
 
 
 def _with_file_stamps(cfg: dict, replay) -> dict:

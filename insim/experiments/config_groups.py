@@ -242,12 +242,32 @@ def tuning_spec(tuning, imu) -> ImuSpec:
 # --- gnss -------------------------------------------------------------------------------
 @dataclass
 class GnssConf:
-    """``gnss``: antenna-position measurements (default: preset ``ppk``)."""
+    """``gnss``: antenna-position measurements (default: preset ``ppk``).
+
+    In a simulation: epochs every ``1 / rate_hz`` from the start (plus ``offset_s``), white
+    noise of sd ``sd_{n,e,d}_m`` (the filter's R is the same sds) plus an optional
+    Gauss-Markov error (``gm_*``), outages ``[[start_s, end_s], ...]`` (s from the start,
+    half-open: an epoch at ``start_s`` is dropped, one at ``end_s`` kept); ``sd_scale``
+    must be 1 there (set the sds themselves: they are both the noise and R).
+
+    In a replay (``kind: replay``) the epochs, positions and sds are the log's, and:
+    ``outages`` remove the log's epochs by the same rule (s from the first replayed IMU
+    sample); ``rate_hz``, when given, decimates them (the first epoch at or after every
+    multiple of ``1 / rate_hz`` from that sample; not above the log's own rate); each of
+    ``sd_{n,e,d}_m`` given replaces the file's sd of that axis (not given: the file's);
+    ``sd_scale`` multiplies the sds used (R = (sd_scale * sd)^2, sd_scale in (0, 1000]);
+    ``lever_arm_m`` given replaces a ``data.scenario``'s lever arm; ``lever_arm_sd_m`` is
+    the filter's initial lever-arm sd. ``gm_sd_*``, ``gm_tau_s`` and ``offset_s`` are
+    simulation keys: given to a replay, each is an error
+    (:data:`REPLAY_SIMULATION_KEYS`). "Given" means on the command line or in your own
+    experiment file, not a schema default or insim's presets.
+    """
 
     rate_hz: float = 1.0
     sd_n_m: float = 0.03
     sd_e_m: float = 0.03
     sd_d_m: float = 0.05
+    sd_scale: float = 1.0
     gm_sd_n_m: float = 0.0
     gm_sd_e_m: float = 0.0
     gm_sd_d_m: float = 0.0
@@ -261,6 +281,8 @@ class GnssConf:
 
 LEVER_ARM_SD_M = (0.0, 10.0)
 """Range of ``gnss.lever_arm_sd_m`` (the sd of the true lever arm about the nominal), m."""
+SD_SCALE = (0.0, 1000.0)
+"""Range of ``gnss.sd_scale`` (open below: a zero sd is no measurement model)."""
 
 
 _GNSS_KEYS = {
@@ -282,6 +304,7 @@ def gnss_spec(g) -> GnssSpec:
     check(finite(g.lever_arm_sd_m) and g.lever_arm_sd_m >= 0, "gnss.lever_arm_sd_m",
           f"must be finite and non-negative, got {g.lever_arm_sd_m}")
     bounded("gnss.lever_arm_sd_m", g.lever_arm_sd_m, *LEVER_ARM_SD_M, "m")
+    bounded("gnss.sd_scale", g.sd_scale, *SD_SCALE, lo_open=True)
     return spec
 
 
@@ -388,7 +411,13 @@ INIT_KEYS = logs.INIT_KEYS
 
 @dataclass
 class DataConf:
-    """``data``: a recorded log for ``kind: replay`` (see :mod:`insim.formats.logs`)."""
+    """``data``: a recorded log for ``kind: replay`` (see :mod:`insim.formats.logs`).
+
+    ``start_s`` / ``end_s`` (log time, s) select the replayed window: it starts at the last
+    IMU sample at or before ``start_s`` (KF-GINS takes the first at or after) and ends at the
+    last at or before ``end_s``; every time of a replay (``gnss.outages``, the ``gnss.rate_hz``
+    grid, ``metrics.skip_s``) counts from that first sample, and the window must lie inside
+    the reference's span (:mod:`insim.simulation.replay`)."""
 
     imu: str | None = None
     gnss: str | None = None
@@ -432,15 +461,72 @@ def check_data(d) -> None:
                        shown={f"data.init.{k}": init[k] for k in INIT_KEYS})
 
 
-def replay_spec(d, rate_hz: float, lever_arm_m, skip_s: float):
-    """Check ``data`` and its files (before any work) and build the ReplaySpec; returns it and
-    the number of IMU samples replayed. The log is replayed at ``imu.rate_hz``, which must
-    match an exported scenario's rate, and ``metrics.skip_s`` must be shorter than the log."""
-    from ..simulation.replay import ReplaySpec
+REPLAY_SIMULATION_KEYS = {
+    "seed": "it seeds a simulation's random errors; a log is one realisation",
+    "trajectory": "it sets the simulated flight; a replay flies the log, and `data.start_s` / `data.end_s` "
+                  "select a window of it",
+    **{f"gnss.gm_sd_{a}_m": "it sets a simulated correlated GNSS error; a log's errors are its own"
+       for a in "ned"},
+    "gnss.gm_tau_s": "it sets a simulated correlated GNSS error; a log's errors are its own",
+    "gnss.offset_s": "it shifts the simulated GNSS epochs; a replay uses the log's epochs, and "
+                     "`gnss.rate_hz` decimates them",
+    "export": "it is an option of experiment=export",
+}
+"""The simulation keys a replay refuses when they are given (key or group prefix: why)."""
+REPLAY_ACTING_KEYS = (
+    "kind", "models", "compare", "model", "imu", "tuning", "gnss.rate_hz", "gnss.sd_n_m", "gnss.sd_e_m",
+    "gnss.sd_d_m", "gnss.sd_scale", "gnss.lever_arm_m", "gnss.lever_arm_sd_m", "gnss.outages", "init",
+    "filter", "metrics", "data")
+"""The keys (or groups) that act in a replay: the models and their tuning (``imu`` is the
+filter's datasheet, ``imu.rate_hz`` must be the log's rate, ``tuning`` overrides it), the
+GNSS options of :class:`GnssConf`, ``init`` (the filter's initial sds, P0: a replay starts
+at the reference or ``data.init`` without perturbing it), the filter, the metrics and the
+data."""
+REPLAY_HARMLESS_KEYS = ("name", "seeds", "n_jobs", "backend", "dask_address", "figures", "progress",
+                        "figure_runs")
+"""The keys that run a replay without changing its results (``seeds`` must be 1)."""
+REPLAY_GIVEN_KEYS = ("gnss.rate_hz", "gnss.sd_n_m", "gnss.sd_e_m", "gnss.sd_d_m", "gnss.lever_arm_m")
+"""The keys that act in a replay only when given (not given: the log's epochs, the file's sds,
+a ``data.scenario``'s lever arm)."""
 
+
+def key_in(key: str, keys) -> bool:
+    """Whether the dotted ``key`` is one of ``keys`` or inside one of them (a group)."""
+    return any(key == k or key.startswith(k + ".") or key.startswith(k + "[") for k in keys)
+
+
+def check_replay_keys(given) -> None:
+    """Refuse a simulation key given to a replay (:data:`REPLAY_SIMULATION_KEYS`); the first
+    such key of ``given`` (in its order) is named."""
+    for key in given:
+        for refused, why in REPLAY_SIMULATION_KEYS.items():
+            if key_in(key, (refused,)):
+                fail(key, f"is not used by a replay ({why}): remove it")
+
+
+_REPLAY_GNSS_FIELDS = {"outages": "gnss.outages", "sd_scale": "gnss.sd_scale", "gnss_rate_hz": "gnss.rate_hz",
+                       **{f"sd_ned[{i}]": f"gnss.sd_{a}_m" for i, a in enumerate("ned")}}
+"""Config key of each GNSS field of ReplaySpec."""
+
+
+def replay_spec(d, rate_hz: float, g, skip_s: float, given=()):
+    """Check ``data`` and its files (before any work) and build the ReplaySpec; returns it and
+    the number of IMU samples replayed.
+
+    The log is replayed at ``imu.rate_hz``, which must match an exported scenario's rate;
+    ``metrics.skip_s`` must be shorter than the replayed window. ``g`` is the ``gnss`` group:
+    its outages and ``sd_scale`` always act, ``rate_hz``, ``sd_{n,e,d}_m`` and
+    ``lever_arm_m`` (over a ``data.scenario``'s) only when in ``given``
+    (:data:`REPLAY_GIVEN_KEYS`). No GNSS epoch in the window is an error naming
+    ``data.gnss``; none left after the decimation or the outages, or a decimation rate above
+    the log's own, an error naming ``gnss.rate_hz`` or ``gnss.outages``.
+    """
+    from ..simulation import replay
+
+    given = list(given)
     imu_path, gnss_path, ref_path, init = d.imu, d.gnss, d.reference, d.init
     init_key, lever_key = "data.init", "gnss.lever_arm_m"
-    lever = tuple(float(x) for x in lever_arm_m)
+    lever = tuple(float(x) for x in g.lever_arm_m)
     if d.scenario:
         try:
             meta = logs.read_scenario_yaml(d.scenario)
@@ -452,7 +538,8 @@ def replay_spec(d, rate_hz: float, lever_arm_m, skip_s: float):
         ref_path = ref_path or files.get("reference")
         if not init and meta.get("init"):
             init, init_key = meta["init"], "data.scenario"
-        lever, lever_key = tuple(float(x) for x in meta["lever_arm_m"]), "data.scenario"
+        if not key_in("gnss.lever_arm_m", given):  # given: it replaces the scenario's
+            lever, lever_key = tuple(float(x) for x in meta["lever_arm_m"]), "data.scenario"
         check(abs(meta["imu_rate_hz"] - rate_hz) <= 1e-6 * rate_hz, "imu.rate_hz",
               f"must match the exported scenario's {meta['imu_rate_hz']} Hz, got {rate_hz}")
     check(bool(imu_path), "data.imu", "is required for a replay (or give data.scenario)")
@@ -462,12 +549,23 @@ def replay_spec(d, rate_hz: float, lever_arm_m, skip_s: float):
         init_t = _init_state(plain(init) if isinstance(init, DictConfig) else init, init_key)
     elif not ref_path:
         fail("data.init", "is required when no data.reference is given")
+    gnss_rate = None
+    if key_in("gnss.rate_hz", given):
+        check(g.rate_hz > 0, "gnss.rate_hz",
+              f"must be positive in a replay (it decimates the log's GNSS epochs; a replay needs GNSS), "
+              f"got {g.rate_hz}")
+        gnss_rate = float(g.rate_hz)
+    sd_ned = tuple(float(g[f"sd_{a}_m"]) if key_in(f"gnss.sd_{a}_m", given) else None for a in "ned")
     try:
-        spec = ReplaySpec(str(imu_path), str(gnss_path), str(ref_path) if ref_path else None,
-                          d.start_s, d.end_s, init_t, float(rate_hz), lever)
-    except ValueError as e:  # start_s, end_s and data.init are checked already (check_data)
+        spec = replay.ReplaySpec(str(imu_path), str(gnss_path), str(ref_path) if ref_path else None,
+                                 d.start_s, d.end_s, init_t, float(rate_hz), lever,
+                                 outages=tuple(tuple(o) for o in plain(g.outages)),
+                                 sd_scale=float(g.sd_scale), sd_ned=sd_ned, gnss_rate_hz=gnss_rate)
+    except ValueError as e:  # the values are checked already (check_data, gnss_spec)
         message = str(e)
-        key = init_key if message.startswith("`init") else lever_key if "lever_arm" in message else "data"
+        gnss_field = next((k for f, k in _REPLAY_GNSS_FIELDS.items() if message.startswith(f"`{f}")), None)
+        key = (init_key if message.startswith("`init") else lever_key if "lever_arm" in message
+               else gnss_field or "data")
         fail(key, f"{d.scenario}: {message}" if key == "data.scenario" else message)
     try:
         log = logs.read_log(spec.imu, spec.gnss, spec.reference, spec.start_s, spec.end_s, spec.rate_hz)
@@ -476,16 +574,31 @@ def replay_spec(d, rate_hz: float, lever_arm_m, skip_s: float):
         key = next((k for k, p in (("data.imu", spec.imu), ("data.gnss", spec.gnss),
                                    ("data.reference", spec.reference)) if p and msg.startswith(p)),
                    "data")
+        if key == "data.reference" and "does not cover the IMU span" in msg:
+            msg += _reference_span(spec.reference)
         fail(key, msg)
     t0, t1 = float(log.imu_time[0]), float(log.imu_time[-1])
-    in_span = (log.gnss_time >= t0) & (log.gnss_time <= t1)
+    in_span = (log.gnss_time > t0) & (log.gnss_time <= t1)
     check(bool(np.any(in_span)), "data.gnss",
           f"{spec.gnss}: no GNSS epoch inside the replayed IMU span [{t0:.3f}, {t1:.3f}] s "
           "(`data.start_s` / `data.end_s` select the window): a replay needs GNSS")
+    library_object("gnss", lambda: replay.replay_gnss(spec, log),
+                   {"gnss_rate_hz": "gnss.rate_hz", "outages": "gnss.outages"})
     span = t1 - t0
     check(skip_s < span, "metrics.skip_s",
           f"must be less than the replayed log's span ({span:.6g} s), got {skip_s}")
     return spec, len(log.dtheta)
+
+
+def _reference_span(path) -> str:
+    """The hint appended to "does not cover the IMU span": the reference's own span and the
+    keys that select a window inside it."""
+    try:
+        t = logs.read_reference(path).time
+    except logs.DataError:
+        return " (`data.start_s` / `data.end_s` select a window of the log)"
+    return (f"; the reference covers [{t[0]:.3f}, {t[-1]:.3f}] s: `data.start_s` / `data.end_s` select a "
+            "window inside it")
 
 
 # --- export (kind: export) ----------------------------------------------------------------

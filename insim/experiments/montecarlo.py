@@ -682,7 +682,7 @@ def write_solutions(spec: StudySpec, results: dict, out_dir: Path) -> list[Path]
     (``metrics.rate_hz``); a simulated study its epoch records (the GNSS epochs, 1 Hz inside
     gaps), which keeps the files of a long study small. Times are the run's own (a log's
     GPS seconds). Diverged records are left out. Returns the paths written."""
-    written = []
+    written: list[Path] = []
     for (model, run), res in sorted(results.items(), key=lambda kv: (kv[0][1], kv[0][0])):
         s = res["series"]
         if "sol_lla" not in s:

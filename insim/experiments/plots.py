@@ -171,6 +171,10 @@ DIST_METRICS = {"pos_rms_m": "position RMS [m]", "vel_rms_mps": "velocity RMS [m
                 "nees_nav": "mean NEES / 9"}
 
 
+ERROR_FIGURES = ("position_error", "velocity_error", "attitude_error")
+"""The per-run figures of errors against truth (not drawn for a log without reference)."""
+
+
 def model_figures(results: dict, run: int, models, out_dir: Path, per_model: bool = False) -> list[Path]:
     """Per-epoch figures of one run: innovations, residuals, position and attitude errors
     with filter sigmas, estimated versus true gyro drift and accelerometer bias, and the
@@ -218,10 +222,14 @@ def model_figures(results: dict, run: int, models, out_dir: Path, per_model: boo
              None, {m: s["true_accel_bias"] for m, s in res.items() if "true_accel_bias" in s},
              1 / units.MICRO_G),
         ]
+        truth_known = all(np.isfinite(s["nav_err"]).any() for s in res.values())
+        note = "" if truth_known else " - no reference trajectory: no errors against truth"
+        if not truth_known:
+            specs = [sp for sp in specs if sp[0] not in ERROR_FIGURES]
         for name, tt, series, ylabel, title, sigma, truth, scale in specs:
             labels = ("roll", "pitch", "heading") if "attitude" in name else (
                 ("x", "y", "z") if name in ("gyro_drift", "accel_bias") else ("north", "east", "down"))
-            fig = components_figure(tt, series, ylabel, f"{title} (run {run})", sigma=sigma,
+            fig = components_figure(tt, series, ylabel, f"{title} (run {run}){note}", sigma=sigma,
                                     truth=truth, labels=labels, scale=scale, gaps=gaps)
             path = Path(out_dir) / f"{name}_{tag}"
             save(fig, path)
@@ -252,7 +260,7 @@ def study_figures(spec, tables: dict, out_dir: Path) -> list[Path]:
     if track is not None:
         save(trajectory_figure(*track), out_dir / "trajectory")
         written.append(out_dir / "trajectory.png")
-    if len(tables["nees"]):
+    if len(tables["nees"]) and tables["nees"]["anees_nav"].notna().any():
         first = min(tables["results"], key=lambda k: k[1], default=None)
         gaps = None if first is None else tables["results"][first]["series"].get("gaps")
         save(nees_figure(tables["nees"], gaps=gaps), out_dir / "nees")

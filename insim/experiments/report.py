@@ -47,17 +47,22 @@ def _fmt(v: float, unit: str) -> str:
 
 
 def accuracy_table(summary: pd.DataFrame) -> pd.DataFrame:
-    """Per model: mean over runs with its 95 % interval, in the paper's units."""
+    """Per model: mean over runs with its 95 % interval, in the paper's units (the value
+    alone where there is no interval, e.g. a single replayed log; quantities no model has a
+    value of, e.g. errors of a log without reference, are left out)."""
     rows = []
     gaps = "outage_s_mean" in summary and bool(np.nanmax(summary["outage_s_mean"].to_numpy(float),
                                                          initial=0.0) > 0)
     for label, col, scale, unit in ACCURACY_ROWS + (OUTAGE_ROWS if gaps else []):
         if f"{col}_mean" not in summary:
             continue
+        if not np.isfinite(summary[f"{col}_mean"].to_numpy(float)).any():
+            continue
         row = {"quantity": label, "unit": unit}
         for _, s in summary.iterrows():
             m, lo, hi = (s[f"{col}_{k}"] * scale for k in ("mean", "ci95_lo", "ci95_hi"))
-            row[s["model"]] = f"{_fmt(m, unit)} [{_fmt(lo, unit)}, {_fmt(hi, unit)}]"
+            interval = f" [{_fmt(lo, unit)}, {_fmt(hi, unit)}]" if np.isfinite(lo) else ""
+            row[s["model"]] = f"{_fmt(m, unit)}{interval}"
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -83,6 +88,12 @@ def table1(models: dict) -> pd.DataFrame:
 def compare_lines(compare: pd.DataFrame, metrics=("pos_rms_m", "heading_rms_deg")) -> list[str]:
     out = []
     for _, r in compare[compare.metric.isin(metrics)].iterrows():
+        if not np.isfinite(r.mean_diff):
+            continue
+        if r.n_pairs < 2:  # one run (a replayed log): the difference, no statistics
+            out.append(f"  {r.model_a} - {r.model_b} {r.metric}: {r.mean_diff:+.4g} "
+                       f"({100 * r.rel_diff:+.1f} %), one run: no interval or test")
+            continue
         out.append(f"  {r.model_a} - {r.model_b} {r.metric}: {r.mean_diff:+.4g} "
                    f"[{r.ci95_lo:+.4g}, {r.ci95_hi:+.4g}] ({100 * r.rel_diff:+.1f} %), "
                    f"p = {r.p_value:.2g} (paired t), n = {r.n_pairs}")
@@ -159,9 +170,11 @@ def console_summary(spec, tables: dict, out_dir: Path) -> str:
     lines = [f"insim {spec.name}: {spec.seeds} runs x {len(spec.models)} models -> {out_dir}",
              *status_lines(tables["runs"], s, getattr(spec, "exclude_inconsistent", False)),
              *coverage_lines(tables["runs"], tables.get("outages", pd.DataFrame()), spec.skip_s),
-             "", "mean over runs [95 % BCa bootstrap interval]:", markdown(acc)]
-    if len(tables["compare"]):
-        lines += ["", "paired differences (a - b), 95 % CI:"] + compare_lines(tables["compare"])
+             "", ("mean over runs [95 % BCa bootstrap interval]:" if spec.seeds > 1
+                  else "one run (no intervals):"), markdown(acc)]
+    paired = compare_lines(tables["compare"]) if len(tables["compare"]) else []
+    if paired:
+        lines += ["", "paired differences (a - b), 95 % CI:"] + paired
     nees = tables["nees"]
     if len(nees):
         nees = nees[(nees.t_s >= spec.skip_s) & nees.anees_nav.notna()]

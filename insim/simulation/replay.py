@@ -4,6 +4,28 @@
 :class:`~insim.simulation.scenario.Scenario` a simulation produces, so every filter, metric,
 table and figure serves both; :func:`export_scenario` writes a simulated scenario as a log
 that another tool (or a replay) can read.
+
+The replayed window. ``start_s`` / ``end_s`` cut the log: the filter starts at the last IMU
+sample at or before ``start_s`` (the start of the first IMU interval that ends after it;
+KF-GINS starts at the first sample at or after its start time, so the two may start one
+sample apart) and stops at the last sample at or before ``end_s``. Every time a replay is
+given (outages, the decimation grid) counts from that first sample, ``t0``, as a simulated
+flight's count from its start, and the GNSS epochs used are those in ``(t0, t1]``.
+
+What a replay does with the log's GNSS epochs (:func:`replay_gnss`), in this order:
+
+1. ``gnss_rate_hz`` (given: ``gnss.rate_hz``) decimates them: for every k >= 1 the first
+   epoch at or after ``t0 + k / gnss_rate_hz`` is kept (the grid of a simulated flight,
+   whose first epoch is one interval after its start); a rate above the log's own GNSS
+   rate (the median spacing of its epochs in the window) is refused.
+2. ``outages`` ((start_s, end_s) pairs from ``t0``) remove every epoch t with
+   ``t0 + start_s <= t < t0 + end_s``: half-open, the rule of a simulated outage
+   (:func:`insim.simulation.gnss.epochs`), with a tolerance of :data:`TIME_TOL_S` for the
+   log's rounded time stamps. The metrics find the gaps from the epochs the filter used and
+   score them as outages, as in a simulation.
+3. ``sd_ned`` (given: ``gnss.sd_n_m`` / ``sd_e_m`` / ``sd_d_m``) replaces the file's
+   standard deviation of each axis given (None: the file's), then ``sd_scale`` multiplies
+   all three: the filter's R is ``diag((sd_scale * sd)^2)``.
 """
 
 from __future__ import annotations
@@ -36,7 +58,8 @@ from ..formats.logs import (
     write_scenario_yaml,
     write_table,
 )
-from .gnss import MAX_LEVER_ARM_M
+from .gnss import MAX_LEVER_ARM_M, MAX_SD_M
+from .gnss import MAX_TIME_S as MAX_OUTAGE_S
 from .scenario import Reference, Scenario
 from .trajectory import Truth
 
@@ -57,6 +80,13 @@ def interpolate_reference(log: Log, t: np.ndarray):
 MAX_TIME_S = 1e10
 """Largest accepted magnitude of a log time (``start_s``, ``end_s``), s: GPS time since 1980
 is 1.4e9 s."""
+TIME_TOL_S = 1e-6
+"""Two times closer than this are the same instant (log time stamps have 1 us resolution):
+used by the outage and decimation rules of :func:`replay_gnss`."""
+MAX_SD_SCALE = 1000.0
+"""Largest ``sd_scale`` (factor on the GNSS standard deviations)."""
+MAX_GNSS_RATE_HZ = 1e4
+"""Largest ``gnss_rate_hz`` (a decimation rate; the log's own rate bounds it too)."""
 MAX_SPEED_MPS = 1000.0
 """Largest accepted initial velocity component, m/s."""
 INIT_RANGES = {  # name: (lo, hi, brackets, unit, SI factor)
@@ -83,13 +113,22 @@ class ReplaySpec:
 
     ``init``: (lat, lon rad, h m, v_N, v_E, v_D m/s, roll, pitch, heading rad) of the
     filter's initial estimate, or None to take it from the reference at the first sample.
+    ``rate_hz``: the IMU rate the log must have (None: any). What is done to the GNSS
+    epochs (see the module docstring and :func:`replay_gnss`): ``gnss_rate_hz`` decimates
+    them (None: every epoch), ``outages`` ((start_s, end_s), ... from the first sample,
+    half-open) remove epochs, ``sd_ned`` (three values, each None: the file's) replaces the
+    file's standard deviations and ``sd_scale`` multiplies them.
 
     Construction checks the values (not the files; :func:`insim.formats.logs.read_log` reads
     them) and raises :class:`ValueError` naming the field: ``start_s`` and ``end_s`` finite
     (or None) within :data:`MAX_TIME_S` and in order (:meth:`check_window`), ``init`` within
     :data:`INIT_RANGES` (:meth:`check_init`, named as ``init.height_m``), ``rate_hz`` positive,
     ``lever_arm_b`` three finite numbers within
-    :data:`insim.simulation.gnss.MAX_LEVER_ARM_M`.
+    :data:`insim.simulation.gnss.MAX_LEVER_ARM_M`, ``outages`` pairs with
+    ``0 <= start_s < end_s <=`` :data:`insim.simulation.gnss.MAX_TIME_S`, ``sd_scale`` in
+    (0, :data:`MAX_SD_SCALE`], ``sd_ned`` values in (0, :data:`insim.simulation.gnss.MAX_SD_M`],
+    ``gnss_rate_hz`` in (0, :data:`MAX_GNSS_RATE_HZ`]. The sequences are stored as float
+    tuples (the spec stays hashable: :func:`replay_scenario` is cached by it).
     """
 
     imu: str
@@ -100,6 +139,10 @@ class ReplaySpec:
     init: tuple | None = None
     rate_hz: float | None = None
     lever_arm_b: tuple = (0.0, 0.0, 0.0)
+    outages: tuple = ()
+    sd_scale: float = 1.0
+    sd_ned: tuple = (None, None, None)
+    gnss_rate_hz: float | None = None
 
     def __post_init__(self):
         for name in ("imu", "gnss"):
@@ -121,6 +164,38 @@ class ReplaySpec:
                 raise ValueError(f"`lever_arm_b[{i}]` must lie in [-{MAX_LEVER_ARM_M:g}, "
                                  f"{MAX_LEVER_ARM_M:g}] m, got {x}")
         object.__setattr__(self, "lever_arm_b", tuple(float(x) for x in lever))
+        self._check_gnss_options()
+
+    def _check_gnss_options(self) -> None:
+        """Check ``outages``, ``sd_scale``, ``sd_ned`` and ``gnss_rate_hz``; store them as floats."""
+        outages = self.outages
+        if isinstance(outages, str) or not isinstance(outages, Sequence | np.ndarray):
+            raise ValueError(f"`outages` must be a list of [start_s, end_s] pairs, got {outages!r}")
+        pairs = []
+        for i, o in enumerate(outages):
+            if (isinstance(o, str) or not isinstance(o, Sequence | np.ndarray) or len(o) != 2
+                    or not all(_finite(x) for x in o) or not 0 <= o[0] < o[1] <= MAX_OUTAGE_S):
+                raise ValueError(f"`outages[{i}]` must be [start_s, end_s], finite, with 0 <= start_s < "
+                                 f"end_s <= {MAX_OUTAGE_S:g}, got {o!r}")
+            pairs.append((float(o[0]), float(o[1])))
+        object.__setattr__(self, "outages", tuple(pairs))
+        if not (_finite(self.sd_scale) and 0 < self.sd_scale <= MAX_SD_SCALE):
+            raise ValueError(f"`sd_scale` must lie in (0, {MAX_SD_SCALE:g}], got {self.sd_scale!r}")
+        object.__setattr__(self, "sd_scale", float(self.sd_scale))
+        sd = self.sd_ned
+        if isinstance(sd, str) or not isinstance(sd, Sequence | np.ndarray) or len(sd) != 3:
+            raise ValueError(f"`sd_ned` must be three standard deviations (N, E, D; m; None: the file's), "
+                             f"got {sd!r}")
+        for i, v in enumerate(sd):
+            if v is not None and not (_finite(v) and 0 < v <= MAX_SD_M):
+                raise ValueError(f"`sd_ned[{i}]` must lie in (0, {MAX_SD_M:g}] m (or None), got {v!r}")
+        object.__setattr__(self, "sd_ned", tuple(None if v is None else float(v) for v in sd))
+        rate = self.gnss_rate_hz
+        if rate is not None:
+            if not (_finite(rate) and 0 < rate <= MAX_GNSS_RATE_HZ):
+                raise ValueError(f"`gnss_rate_hz` must lie in (0, {MAX_GNSS_RATE_HZ:g}] Hz (or None), "
+                                 f"got {rate!r}")
+            object.__setattr__(self, "gnss_rate_hz", float(rate))
 
     @staticmethod
     def check_window(start_s, end_s) -> None:
@@ -151,22 +226,87 @@ class ReplaySpec:
                                  f"{unit}, got {v:.10g}")
 
 
+class GnssOptionError(ValueError):
+    """:func:`replay_gnss`: the spec's GNSS options do not fit the log (a rate above the
+    log's, no epoch left); the message starts with the field's name in backticks."""
+
+
+def log_gnss_rate(gnss_time: np.ndarray) -> float | None:
+    """The log's own GNSS rate, Hz: one over the median spacing of the epochs (None with
+    fewer than two)."""
+    if len(gnss_time) < 2:
+        return None
+    return 1.0 / float(np.median(np.diff(gnss_time)))
+
+
+def replay_gnss(spec: ReplaySpec, log: Log) -> GnssMeasurements:
+    """The GNSS measurements a replay of ``log`` gives the filter (see the module docstring):
+    the log's epochs in the replayed window ``(t0, t1]``, decimated (``gnss_rate_hz``), without
+    those in ``outages``, with the file's standard deviations replaced (``sd_ned``) and scaled
+    (``sd_scale``).
+
+    Raises :class:`~insim.formats.logs.DataError` naming the GNSS file when the log has no
+    epoch in the window, and :class:`GnssOptionError` naming the field (``gnss_rate_hz``,
+    ``outages``) when a rate above the log's own is asked for or no epoch is left.
+    """
+    t0, t1 = float(log.imu_time[0]), float(log.imu_time[-1])
+    t = log.gnss_time
+    keep = np.flatnonzero((t > t0) & (t <= t1))
+    if not keep.size:
+        raise DataError(f"{spec.gnss}: no GNSS epoch inside the replayed IMU span "
+                        f"[{t0:.3f}, {t1:.3f}] s (`data.start_s` / `data.end_s` select it)")
+    rate = spec.gnss_rate_hz
+    if rate is not None:
+        own = log_gnss_rate(t[keep])
+        if own is not None and rate > own * (1 + 1e-3):
+            raise GnssOptionError(f"`gnss_rate_hz` must not exceed the log's own GNSS rate ({own:.6g} Hz "
+                                  f"in the replayed window), got {rate:g}")
+        dt = 1.0 / rate
+        marks = t0 + dt * np.arange(1, int(np.floor((t1 - t0) / dt + 1e-9)) + 1)
+        first = np.searchsorted(t[keep], marks - TIME_TOL_S, side="left")
+        keep = keep[np.unique(first[first < keep.size])]
+        if not keep.size:
+            raise GnssOptionError(f"`gnss_rate_hz` leaves no GNSS epoch in the replayed window "
+                                  f"[{t0:.3f}, {t1:.3f}] s (the first would be {dt:g} s after its start), "
+                                  f"got {rate:g}")
+    if spec.outages:
+        tk = t[keep]
+        inside = np.zeros(keep.size, bool)
+        for a, b in spec.outages:
+            inside |= (tk >= t0 + a - TIME_TOL_S) & (tk < t0 + b - TIME_TOL_S)
+        keep = keep[~inside]
+        if not keep.size:
+            raise GnssOptionError(f"`outages` leave no GNSS epoch in the replayed window "
+                                  f"[0, {t1 - t0:.6g}] s from its start: a replay needs GNSS, "
+                                  f"got {[list(o) for o in spec.outages]}")
+    sd = np.array(log.gnss_sd[keep], float)
+    for i, v in enumerate(spec.sd_ned):
+        if v is not None:
+            sd[:, i] = v
+    sd *= spec.sd_scale
+    return GnssMeasurements(np.array(t[keep], float), np.array(log.gnss_lla[keep], float), sd)
+
+
 @functools.lru_cache(maxsize=2)
 def replay_scenario(spec: ReplaySpec, rate_hz: float | None = None):
     """The :class:`~insim.simulation.scenario.Scenario` of a log (cached per process).
 
-    The reference, if any, is interpolated at the records of ``rate_hz``
-    (:func:`insim.base.records.record_indices`, as a filter run at that rate records), or at
-    every IMU sample when None. A log with no GNSS epoch in the replayed window is refused
-    (:class:`~insim.formats.logs.DataError` naming the GNSS file): a replay is an aided run.
+    The GNSS measurements are :func:`replay_gnss`'s (decimated, outages removed, sigmas
+    replaced and scaled as the spec says). The reference, if any, is interpolated at the
+    records of ``rate_hz`` (:func:`insim.base.records.record_indices` of those epochs, as a
+    filter run at that rate records), or at every IMU sample when None. A log with no GNSS
+    epoch left in the replayed window (none in the log, or none after the decimation and
+    the outages) is refused (:class:`~insim.formats.logs.DataError` naming the GNSS file): a
+    replay is an aided run. (:func:`insim.experiments.config_groups.replay_spec` refuses
+    both before any work, naming the key.)
     """
     log = read_log(spec.imu, spec.gnss, spec.reference, spec.start_s, spec.end_s, spec.rate_hz)
     t = log.imu_time
-    inside = (log.gnss_time >= t[0]) & (log.gnss_time <= t[-1])
-    if not np.any(inside):
-        raise DataError(f"{spec.gnss}: no GNSS epoch inside the replayed IMU span "
-                        f"[{t[0]:.3f}, {t[-1]:.3f}] s (`data.start_s` / `data.end_s` select it)")
-    index = None if rate_hz is None else record_indices(t, log.gnss_time, rate_hz)[0]
+    try:
+        meas = replay_gnss(spec, log)
+    except GnssOptionError as e:
+        raise DataError(f"{spec.gnss}: {e}") from None
+    index = None if rate_hz is None else record_indices(t, meas.time, rate_hz)[0]
     at = t if index is None else t[index]
     truth = None
     if log.ref_time is not None:
@@ -179,7 +319,6 @@ def replay_scenario(spec: ReplaySpec, rate_hz: float | None = None):
         nav0 = pack(truth.lla[0], truth.vel_n[0], euler_to_dcm(truth.rph[0]))
     else:
         raise DataError(f"{spec.imu}: the initial state needs `data.reference` or `data.init`")
-    meas = GnssMeasurements(log.gnss_time, log.gnss_lla, log.gnss_sd)
     return Scenario(None, 0, 0, Measurements(log.imu_time, log.dtheta, log.dv, meas,
                                              np.asarray(spec.lever_arm_b, float), nav0),
                     Reference(truth, index=index))
