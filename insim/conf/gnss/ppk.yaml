@@ -7,3 +7,4 @@
 #   lever_arm_sd_m: 0.02            # true lever arm = nominal + this sd (filter starts at nominal)
 #   outages: []                     # [[start_s, end_s], ...] from the start of the flight
 #   offset_s: 0                     # epoch offset; epochs need not fall on IMU samples
+#   sd_scale: 1                     # replays only: multiplies the sigmas the filter uses
