@@ -365,7 +365,8 @@ def test_a_complete_last_line_without_a_newline_is_read(small_log, bad_logs):
      r"^`metrics.skip_s`: must be less than the replayed log's span \(60 s\), got 100.0$"),
     (["data.start_s=30", "data.end_s=20"],
      r"^`data.end_s`: must be greater than start_s \(30.0\), got 20.0$"),
-    (["imu.rate_hz=200"], r"^`imu.rate_hz`: must match the exported scenario's 250.0 Hz, got 200.0$"),
+    (["imu.rate_hz=200"],
+     r"^`imu.rate_hz`: must match the exported scenario's 250 Hz \(the log's rate\), got 200$"),
 ])
 def test_replay_windows_and_rates(small_log, extra, message):
     with pytest.raises(ConfigError, match=message):

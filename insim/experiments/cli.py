@@ -424,6 +424,8 @@ def launch(task: Callable, argv: list[str] | None = None, prog: str = "insim") -
             spec = config.validate(cfg, given_keys(HydraConfig.get()))
         except config.ConfigError as e:
             error(str(e))
+        for line in spec.notes:
+            note(line)
         if spec.n_jobs != cfg.n_jobs:
             note(f"`n_jobs`: {cfg.n_jobs} workers capped at the {spec.n_jobs} cores of this machine "
                  "(results do not depend on n_jobs)")

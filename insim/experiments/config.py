@@ -13,6 +13,7 @@ dict.
 
 from __future__ import annotations
 
+import copy
 import functools
 import importlib.util
 import os
@@ -24,6 +25,7 @@ from typing import Any
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from ..formats import logs
 from ..simulation.scenario import ScenarioSpec
 from . import config_groups as groups
 from .config_groups import (
@@ -184,8 +186,12 @@ def validate_typed(c: DictConfig, given: Iterable[str] | None = None) -> StudySp
     """:func:`validate` of a configuration already merged into the schema (:func:`typed`)."""
     given = list(given or ())
     check_run_options(c)
+    notes: list[str] = []
     if c.kind == "replay":
         groups.check_replay_keys(given)
+        if c.data.scenario:
+            c = copy.deepcopy(c)  # the recorded defaults go into a copy, not the caller's config
+            notes = _recorded_defaults(c, given)
     trajectory = groups.trajectory_spec(c.trajectory)
     imu_spec = groups.imu_spec(c.imu)
     tuning = groups.tuning_spec(c.tuning, c.imu)
@@ -252,7 +258,47 @@ def validate_typed(c: DictConfig, given: Iterable[str] | None = None) -> StudySp
         config=_fingerprinted(plain(c), replay, given), kind=c.kind, replay=replay,
         export=export if c.kind == "export" else None,
         exclude_inconsistent=bool(c.metrics.exclude_inconsistent), rate_hz=float(c.metrics.rate_hz),
-        imu_datasheet={"rate_hz": rate, "gyro": dict(c.imu.gyro), "accel": dict(c.imu.accel)})
+        imu_datasheet={"rate_hz": rate, "gyro": dict(c.imu.gyro), "accel": dict(c.imu.accel)},
+        notes=notes)
+
+
+def _recorded_defaults(c: DictConfig, given: list[str]) -> list[str]:
+    """A replay of an insim export (``data.scenario``) replays as it was recorded: the
+    scenario's IMU rate and IMU datasheet (the filter's tuning) are the replay's defaults,
+    set into ``c`` here; keys given on the command line or in an experiment file win, and
+    the returned notes say which (the lever arm follows the same rule in
+    :func:`insim.experiments.config_groups.replay_spec`)."""
+    if not c.data.scenario:
+        return []
+    groups.imu_spec(c.imu)  # the values being replaced are checked like any other
+    try:
+        meta = logs.read_scenario_yaml(c.data.scenario)
+    except (logs.DataError, OSError) as e:
+        fail("data.scenario", str(e))
+    notes = []
+    recorded_rate = float(meta["imu_rate_hz"])
+    if "imu.rate_hz" in given:
+        if abs(float(c.imu.rate_hz) - recorded_rate) > 1e-6 * recorded_rate:
+            fail("imu.rate_hz", f"must match the exported scenario's {recorded_rate:g} Hz (the log's "
+                 f"rate), got {c.imu.rate_hz:g}")
+    else:
+        c.imu.rate_hz = recorded_rate
+    datasheet = meta.get("imu") or {}
+    sensor_keys = [k for k in given if k.startswith("imu.") and k != "imu.rate_hz"]
+    if datasheet.get("gyro") and datasheet.get("accel"):
+        if sensor_keys:
+            shown = ", ".join(sorted(sensor_keys)[:3]) + (" ..." if len(sensor_keys) > 3 else "")
+            notes.append(f"replay of {c.data.scenario}: the filter is tuned with the IMU "
+                         f"datasheet given ({shown}), not the one the scenario recorded")
+        else:
+            for sensor in ("gyro", "accel"):
+                for key, value in datasheet[sensor].items():
+                    check(key in c.imu[sensor], "data.scenario",
+                          f"{c.data.scenario}: `imu.{sensor}.{key}` is not an IMU datasheet key")
+                    c.imu[sensor][key] = value
+            notes.append(f"replay of {c.data.scenario}: tuned with the IMU datasheet it recorded "
+                         f"({recorded_rate:g} Hz); give imu=... or imu.* to tune otherwise")
+    return notes
 
 
 def _fingerprinted(cfg: dict, replay, given: list[str]) -> dict:

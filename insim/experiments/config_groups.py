@@ -587,7 +587,35 @@ def replay_spec(d, rate_hz: float, g, skip_s: float, given=()):
     span = t1 - t0
     check(skip_s < span, "metrics.skip_s",
           f"must be less than the replayed log's span ({span:.6g} s), got {skip_s}")
+    if log.ref_time is not None:
+        _check_reference_matches_gnss(spec, log)
     return spec, len(log.dtheta)
+
+
+REFERENCE_GNSS_TOLERANCE_M = 100.0
+"""Largest distance (m, beyond the lever arm) between the reference and the GNSS antenna
+positions at a replay's first GNSS epochs: a reference farther away belongs to another
+place or another time base."""
+
+
+def _check_reference_matches_gnss(spec, log, epochs: int = 10) -> None:
+    """The reference must agree with the GNSS positions at the first ``epochs`` epochs
+    inside it, within :data:`REFERENCE_GNSS_TOLERANCE_M` plus the lever arm's length."""
+    from ..base import earth
+    from ..simulation.replay import interpolate_reference
+
+    g = (log.gnss_time >= log.ref_time[0]) & (log.gnss_time <= log.ref_time[-1])
+    t = log.gnss_time[g][:epochs]
+    if not len(t):
+        return
+    lla, _, _ = interpolate_reference(log, t)
+    d = np.linalg.norm(earth.lla_difference_ned(log.gnss_lla[g][:epochs], lla), axis=1)
+    limit = REFERENCE_GNSS_TOLERANCE_M + float(np.linalg.norm(spec.lever_arm_b))
+    worst = int(np.argmax(d))
+    check(d[worst] <= limit, "data.reference",
+          f"{spec.reference}: does not belong to the log: at t = {t[worst]:.3f} s the reference "
+          f"is {d[worst]:.4g} m from the GNSS antenna position of {spec.gnss} (at most "
+          f"{limit:.4g} m allowed at the first {len(t)} epochs): another place or another time base?")
 
 
 def _reference_span(path) -> str:

@@ -39,6 +39,7 @@ class StudySpec:
     imu_datasheet: dict | None = None
     exclude_inconsistent: bool = False  # leave inconsistent runs out of the means (see montecarlo)
     rate_hz: float = 10.0  # record and scoring rate (metrics.rate_hz), GNSS epochs always included
+    notes: list = field(default_factory=list)  # what validation chose for the user, said on the console
 
 
 def fingerprint(spec: StudySpec, model: str) -> str:

@@ -352,7 +352,8 @@ def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 1
             "roll_deg": float(np.degrees(rph0[0])), "pitch_deg": float(np.degrees(rph0[1])),
             "heading_deg": float(np.degrees(rph0[2]))}
     meta = {
-        "imu_rate_hz": float(round(1.0 / dt, 9)),
+        # the simulated rate exactly (250, not 1 / median(dt) = 249.999999999)
+        "imu_rate_hz": float(sc.spec.imu_rate_hz) if sc.spec is not None else float(round(1.0 / dt, 6)),
         "lever_arm_m": [float(x) for x in m.lever_arm_b],
         "true_lever_arm_m": [float(x) for x in ref.lever_arm_b],
         "init": init,
