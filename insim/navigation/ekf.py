@@ -25,6 +25,17 @@ inlined into the loop by numba, ``inline="always"``, so the split costs no calls
   (:func:`decay_gauss_markov`); the kernel then propagates P with Q_d;
 * :func:`update`: measurement model and Joseph update; :func:`feedback`: the closed-loop
   reset; :func:`divergence`: the divergence tests; :func:`record`.
+
+Every kernel here (and in :mod:`~insim.navigation.strapdown`, :mod:`~insim.navigation.kalman`
+and the F kernels of :mod:`~insim.navigation.error_state`) is compiled with numba's
+``error_model="numpy"``: a float division by zero gives inf or nan, as in numpy, instead of
+raising ``ZeroDivisionError``. The arithmetic is the same (no ``fastmath``; results are
+bit-identical), but the per-sample code then has no exception paths, and those paths kept
+numba from pruning the reference counting of the arrays handed to the inlined pieces: some 30
+atomic increments and decrements per IMU sample, half the cost of the per-sample loop and a
+third of the filter's run time. No division in the filter has a zero divisor on finite data;
+a run that goes non-finite is caught by the divergence tests (or, as before, by
+``LinAlgError`` from the update's solve when the covariance went non-finite in a propagation).
 """
 
 from __future__ import annotations
@@ -57,7 +68,7 @@ INNOVATION_LIMIT_M = 1e4
 """Largest innovation component (m) before a run counts as diverged."""
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def compensation(est, blk_off, blk_q, comp):
     """Per-quantity sensor estimates ``comp`` (5, 3): row ``q`` (gyro bias, accel bias, gyro
     scale, accel scale, lever arm) is the sum of the estimates ``est`` (n,) of every block of
@@ -69,7 +80,7 @@ def compensation(est, blk_off, blk_q, comp):
             comp[blk_q[b], i] += est[o + i]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def compensate(dth_m, dv_m, k, comp, dt, h, dth, dv):
     """Compensated increments over the fraction ``h`` of the IMU interval ``k`` of ``dt`` s::
 
@@ -83,7 +94,7 @@ def compensate(dth_m, dv_m, k, comp, dt, h, dth, dv):
         dv[i] = (dv_m[k, i] - comp[Q_ACCEL_BIAS, i] * dt) * h / (1.0 + comp[Q_ACCEL_SCALE, i])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def accumulate(sums, C, dth, dv, hs):
     """Add one (sub-)interval of ``hs`` s to the coupling sums ``sums = (sum_C, sum_Cf, sum_Cw)``
     (3, 3) each::
@@ -103,19 +114,19 @@ def accumulate(sums, C, dth, dv, hs):
             sum_Cw[i, j] += c * dth[j]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def new_sums():
     """Zeroed coupling sums for :func:`accumulate`."""
     return np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def new_increments():
     """Zeroed work increments for :func:`advance`: (dtheta, dv, previous dtheta, previous dv)."""
     return np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def advance(nav, prev, dth_m, dv_m, k, dt, h, comp, first, inc, sums, C):
     """One IMU (sub-)interval: compensate, mechanize, accumulate; returns its length ``h dt``.
 
@@ -145,7 +156,7 @@ def advance(nav, prev, dth_m, dv_m, k, dt, h, comp, first, inc, sums, C):
     return hs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def decay_gauss_markov(est, T, blk_off, blk_p, blk_tau):
     """``x_est <- exp(-T / tau) x_est`` for every Gauss-Markov block (the estimate follows the
     process mean between updates); returns whether any block decayed."""
@@ -159,7 +170,7 @@ def decay_gauss_markov(est, T, blk_off, blk_p, blk_tau):
     return decayed
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def close_interval(nav, est, T, sums, blocks, FT, Phi, work):
     """End a propagation interval of ``T`` s: ``FT = F T`` from the coupling sums
     (:func:`insim.navigation.error_state.build_FT`, with the mean specific force
@@ -186,7 +197,7 @@ def close_interval(nav, est, T, sums, blocks, FT, Phi, work):
     return decayed
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def update(P, nav, est, o_lever, y, sd, z, H, R, S, res):
     """GNSS position update: ``(z, H, R)`` of :func:`insim.navigation.measurements.gnss_position`,
     then Joseph form (:func:`insim.navigation.kalman.joseph_update`); writes the innovation
@@ -199,7 +210,7 @@ def update(P, nav, est, o_lever, y, sd, z, H, R, S, res):
     return dx
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def feedback(nav, prev, est, dx):
     """Closed-loop reset with the estimated error ``dx`` (n,) (errors then zero)::
 
@@ -225,7 +236,7 @@ def feedback(nav, prev, est, dx):
         est[i] += dx[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def divergence(P, nav, z):
     """Divergence tests after an update: ``(reason, state, value)`` with reason one of
     ``REASON_NONE``, ``REASON_COV`` (a covariance entry not finite), ``REASON_NAV`` (the
@@ -245,25 +256,31 @@ def divergence(P, nav, z):
     return REASON_NONE, -1, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def record(j, jf, nav, P, est, rec):
     """Write record ``j`` of ``rec = (index (m,), epoch (m,), nav (m, 10), P_att (m, 3, 3),
     var (m, n), est (m, n), P (f, n, n))``: every variance and the attitude covariance at
     every record, the full covariance (as its ``jf``-th) only at epoch records. Returns the
     next ``jf``."""
     _, epoch, out_nav, out_Patt, out_var, out_est, out_P = rec
-    out_nav[j] = nav
-    out_Patt[j] = P[6:9, 6:9]
-    for i in range(P.shape[0]):
+    n = P.shape[0]
+    for i in range(len(nav)):
+        out_nav[j, i] = nav[i]
+    for i in range(3):
+        for k in range(3):
+            out_Patt[j, i, k] = P[6 + i, 6 + k]
+    for i in range(n):
         out_var[j, i] = P[i, i]
-    out_est[j] = est
+        out_est[j, i] = est[i]
     if epoch[j]:
-        out_P[jf] = P
+        for i in range(n):
+            for k in range(n):
+                out_P[jf, i, k] = P[i, k]
         return jf + 1
     return jf
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout):
     """The run loop. ``imu = (time (n+1,), dtheta (n, 3), dv (n, 3))``, ``gnss = (time (g,),
     lla (g, 3), sd (g, 3))``, ``blocks`` as in :func:`close_interval`, ``rec`` as in
@@ -474,7 +491,7 @@ def run(model: FilterModel, measurements: Measurements, rate_hz: float = RECORD_
                     message)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _transition(nav0, dtheta, dv, dt, cov_every, est, blocks, Phi_total):
     """``Phi_total`` (n, n) over the increments, through the run loop's own pieces
     (:func:`advance`, :func:`close_interval`) with no updates; ``est`` is updated in place as

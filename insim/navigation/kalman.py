@@ -7,13 +7,16 @@ All functions are numba-compiled and work in place on float64 arrays.
   diag(q) A^T) / 2 * T`` (Q_c diagonal; second-order Van Loan/trapezoid expansion).
 * :func:`joseph_update`: ``K = P H^T S^-1``, ``dx = K z``,
   ``P <- (I - K H) P (I - K H)^T + K R K^T`` (Bar-Shalom et al. 2001, eq. 5.2.3-18).
+
+Compiled with ``error_model="numpy"`` (division by zero gives inf/nan instead of raising), as
+are the filter's other kernels (:mod:`insim.navigation.ekf`).
 """
 
 import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sparse_matmul(A, B, out):
     """out = A @ B, skipping zero entries of A (A mostly zero: transition matrices)."""
     n, m = A.shape[0], B.shape[1]
@@ -26,7 +29,7 @@ def _sparse_matmul(A, B, out):
                     out[i, j] += a * B[k, j]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def transition(A, Phi, work):
     """Phi = I + A + A @ A / 2 for a small-norm, sparse A = F T."""
     _sparse_matmul(A, A, work)
@@ -37,7 +40,7 @@ def transition(A, Phi, work):
         Phi[i, i] += 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def propagate(P, Phi, A, qc, T, w1, w2):
     """P <- Phi P Phi^T + Q_d in place (P symmetric); w1, w2 are (n, n) work arrays.
 
@@ -69,7 +72,7 @@ def propagate(P, Phi, A, qc, T, w1, w2):
             P[j, i] = v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def joseph_update(P, H, R, z):
     """Measurement update in Joseph form; returns (dx, S). P is updated in place."""
     n = P.shape[0]

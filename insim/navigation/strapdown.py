@@ -19,6 +19,10 @@ References
 .. [1] E.-H. Shin, *Accuracy improvement of low cost INS/GPS for land applications*,
        UCGE report 20156 (2001), sec. 2.2.
 .. [2] X. Niu et al., KF-GINS algorithm notes, GPS Solutions (2025).
+
+The kernels are compiled with ``error_model="numpy"`` (a division by zero gives inf/nan
+instead of raising), which lets numba drop the reference counting of the arrays handed to the
+inlined :func:`step` (see :mod:`insim.navigation.ekf`).
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from ..base.records import pack
 from ..base.rotations import quat_mult, quat_normalize_into, quat_to_dcm, quat_to_dcm_into, rotvec_to_quat
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     """Advance ``nav`` (10,) in place over one IMU interval.
 
@@ -123,7 +127,7 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     quat_normalize_into(quat_mult(qn, quat_mult(nav[6:10], qb)), nav[6:10])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _run(nav0, dtheta, dv, dt, out):
     n = dtheta.shape[0]
     nav = nav0.copy()
