@@ -80,6 +80,13 @@ def test_a_record_holds_the_covariance_of_its_own_time(outage_run):
         if sol.epoch[j]:
             f = np.searchsorted(sol.epoch_rows, j)
             np.testing.assert_allclose(sol.P[f], alone.P[0], rtol=1e-9, atol=1e-30)
+    # records between propagation intervals (10 Hz records, P every 25 samples at 100 Hz):
+    # P is still propagated to the record's own sample, so the sd grows between records
+    off = ekf.run(model, sc.measurements, rate_hz=10.0, cov_every=25)
+    j = np.flatnonzero((off.time > OUTAGE[0] + 10) & (off.time < OUTAGE[1] - 10))[3]
+    alone = ekf.run(model, sc.measurements, record_index=[off.record_index[j]], cov_every=25)
+    np.testing.assert_allclose(off.var[j], np.diag(alone.P[0]), rtol=1e-3, atol=0)  # other split
+    assert np.all(np.diff(off.var[j - 3:j + 3, 0]) > 0)  # free-inertial: grows at every record
     pos = np.searchsorted(dense.record_index, sol.record_index)
     np.testing.assert_allclose(sol.var[inside], dense.var[pos[inside]], rtol=1e-3, atol=0)
     np.testing.assert_array_equal(sol.var[sol.epoch_rows], np.einsum("kii->ki", sol.P))
@@ -289,3 +296,30 @@ def test_a_replay_writes_its_solution_at_the_record_rate(tmp_path):
     table = pd.read_csv(csv)
     assert nav.name == "m6_forward_00000.nav" and len(table) == 2001  # 200 s at 10 Hz
     assert table.time_s.iloc[-1] == pytest.approx(200.0)
+
+
+def test_euler_sigma_is_the_jacobian_of_the_euler_angles(rng):
+    """euler_sigma's closed-form E^-1 against central differences of the Euler angles of
+    C_est = exp(-[phi x]) C over phi, for random attitudes and covariances (bound 1e-6)."""
+    from types import SimpleNamespace
+
+    from insim.base.rotations import dcm_to_euler, dcm_to_quat, euler_to_dcm, rotvec_to_dcm
+
+    m = 50
+    rph = np.column_stack([rng.uniform(-0.6, 0.6, m), rng.uniform(-0.6, 0.6, m),
+                           rng.uniform(-3.0, 3.0, m)])
+    C = euler_to_dcm(rph)
+    A = rng.normal(size=(m, 3, 3)) * 1e-3
+    P_att = A @ np.swapaxes(A, -1, -2) + np.eye(3) * 1e-8
+    sol = SimpleNamespace(C_bn=C, q_bn=dcm_to_quat(C), P_att=P_att)
+    got = metrics.euler_sigma(sol)
+    h = 1e-6
+    for k in range(m):
+        J = np.empty((3, 3))
+        for j in range(3):
+            d = np.zeros(3)
+            d[j] = h
+            up = dcm_to_euler(rotvec_to_dcm(-d) @ C[k])
+            dn = dcm_to_euler(rotvec_to_dcm(d) @ C[k])
+            J[:, j] = (up - dn) / (2 * h)
+        np.testing.assert_allclose(got[k], np.sqrt(np.diag(J @ P_att[k] @ J.T)), rtol=1e-6)
