@@ -7,6 +7,9 @@ Reports medians of several runs, after a warm-up run that compiles the numba ker
 * IMU error simulation (the tactical preset's processes);
 * each filter model (m6, m12, m15) on one scenario: microseconds per IMU sample per model,
   with the covariance propagated at 10 Hz (the default) and at every sample;
+* the RTS smoother of each model (:mod:`insim.navigation.smoother`): the forward run keeping
+  the smoother's store, the backward pass alone, their sum as a fraction of the plain forward
+  run, and the store's size;
 * reading one hour of 200 Hz IMU increments in the KF-GINS text format (720 000 lines).
 
 Usage: ``python studies/benchmark.py [duration_s=3600] [rate_hz=250] [repeats=5]``.
@@ -24,7 +27,7 @@ import time
 import numpy as np
 
 from insim.base import rotations, sensors
-from insim.navigation import ekf, error_state, strapdown
+from insim.navigation import ekf, error_state, smoother, strapdown
 from insim.simulation import gnss, imu, scenario
 from insim.simulation.survey import SurveyStrips
 from insim.simulation.trajectory import exact_imu
@@ -81,6 +84,27 @@ def main(duration_s: float = 3600.0, rate_hz: float = 250.0, repeats: int = 5) -
             med, lo, hi = _median(run, repeats)
             print(f"| filter {name} ({model.n_states} states, {label}) | {med:.3f} | {lo:.3f} | "
                   f"{hi:.3f} | {med / n * 1e6:.3f} |")
+            if every == 1:
+                continue
+            plain = med
+            med, lo, hi = _median(lambda model=model, every=every: ekf.run(
+                model, sc.measurements, cov_every=every, smoother=True), repeats)
+            print(f"| filter {name} keeping the smoother's store | {med:.3f} | {lo:.3f} | "
+                  f"{hi:.3f} | {med / n * 1e6:.3f} |")
+            keep = med
+            stores = [ekf.run(model, sc.measurements, cov_every=every, smoother=True)
+                      for _ in range(repeats + 1)]
+            size = stores[0].nodes.nbytes / 1e6
+            smo = []
+            for sol in stores:
+                t = time.perf_counter()
+                smoother.smooth(sol)
+                smo.append(time.perf_counter() - t)
+            med, lo, hi = statistics.median(smo[1:]), min(smo[1:]), max(smo[1:])
+            print(f"| smoother {name} backward pass ({size:.0f} MB store) | {med:.3f} | {lo:.3f} | "
+                  f"{hi:.3f} | {med / n * 1e6:.3f} |")
+            print(f"| smoother {name}: extra cost, (store + backward) / forward - 1 | "
+                  f"{100 * ((keep + med) / plain - 1):.0f} % | | | |")
 
 
 def reader(repeats: int = 5) -> None:

@@ -33,20 +33,21 @@ def tiny_run(tmp_path_factory):
 def test_output_files_and_columns(tiny_run):
     out, r = tiny_run
     runs = pd.read_csv(out / "runs.csv")
-    assert list(runs.columns[:10]) == montecarlo.RUN_COLUMNS
+    assert list(runs.columns[:len(montecarlo.RUN_COLUMNS)]) == montecarlo.RUN_COLUMNS
     assert len(runs) == 9 and list(runs.model.unique()) == ["m6", "m12", "m15"]
+    assert set(runs["pass"]) == {"forward"}   # the column is there without the smoother
     assert sorted(runs.seed.unique()) == [0, 1, 2]
     summary = pd.read_csv(out / "summary.csv")
-    assert list(summary.columns[:3]) == ["model", "n_runs", "n_diverged"]
-    for m in montecarlo.RUN_COLUMNS[2:9]:
+    assert list(summary.columns[:4]) == ["model", "pass", "n_runs", "n_diverged"]
+    for m in montecarlo.RUN_COLUMNS[3:10]:
         for suffix in ("mean", "ci95_lo", "ci95_hi"):
             assert f"{m}_{suffix}" in summary
     compare = pd.read_csv(out / "compare.csv")
-    assert list(compare.columns[:7]) == ["model_a", "model_b", "metric", "mean_diff", "ci95_lo",
-                                         "ci95_hi", "p_value"]
+    assert list(compare.columns[:9]) == ["model_a", "pass_a", "model_b", "pass_b", "metric",
+                                         "mean_diff", "ci95_lo", "ci95_hi", "p_value"]
     assert {("m12", "m6"), ("m15", "m12")} <= set(zip(compare.model_a, compare.model_b, strict=True))
     nees = pd.read_csv(out / "nees.csv")
-    assert list(nees.columns[:5]) == ["model", "t_s", "anees_nav", "lo95", "hi95"]
+    assert list(nees.columns[:6]) == ["model", "pass", "t_s", "anees_nav", "lo95", "hi95"]
     assert len(list((out / "runs").glob("*.npz"))) == 9
     assert not list((out / "runs").glob(".*tmp"))
     assert (out / ".hydra" / "config.yaml").exists()

@@ -25,7 +25,7 @@ def test_summary_is_the_mean_with_a_bca_bootstrap_interval(rng):
     assert s.loc["a", "pos_rms_m_mean"] == pytest.approx(x.mean(), rel=1e-15)
     lo, hi = montecarlo.bootstrap_ci(x)
     assert (s.loc["a", "pos_rms_m_ci95_lo"], s.loc["a", "pos_rms_m_ci95_hi"]) == (lo, hi)
-    assert list(s.columns[:4]) == ["n_runs", "n_diverged", "n_inconsistent", "n_ok"]
+    assert list(s.columns[:5]) == ["pass", "n_runs", "n_diverged", "n_inconsistent", "n_ok"]
 
 
 def test_bootstrap_interval_agrees_with_scipy_bca(rng):

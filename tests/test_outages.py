@@ -181,7 +181,7 @@ def test_outage_columns_and_table(study):
     assert np.allclose(runs["outage_s"], 31.0)
     assert np.all(runs["outage_pos_max_m"] > runs["aided_pos_rms_m"])
     table = pd.read_csv(out / "outages.csv")
-    assert list(table.columns) == ["model", "seed", "outage", *montecarlo.GAP_COLUMNS]
+    assert list(table.columns) == ["model", "pass", "seed", "outage", *montecarlo.GAP_COLUMNS]
     assert len(table) == 2 * len(spec.models)
     assert np.allclose(table.groupby("model").pos_end_m.max().to_numpy(),
                        runs.groupby("model").outage_pos_end_m.max().to_numpy())

@@ -164,7 +164,7 @@ def _mtimes(out):
 
 def test_runs_table_has_status_and_reason_last(study):
     runs = pd.read_csv(study / "runs.csv", keep_default_na=False)
-    assert list(runs.columns[:10]) == montecarlo.RUN_COLUMNS
+    assert list(runs.columns[:len(montecarlo.RUN_COLUMNS)]) == montecarlo.RUN_COLUMNS
     assert list(runs.columns[-2:]) == ["status", "reason"]
     assert set(runs.status) <= {"ok", "inconsistent", "diverged"}
     assert all((r == "") == (s == "ok") for s, r in zip(runs.status, runs.reason, strict=True))
@@ -305,7 +305,8 @@ def test_command_files_follow_the_umask(tiny):
 def test_console_counts_the_verdicts(tiny):
     out, r = tiny
     summary = pd.read_csv(out / "summary.csv")
-    assert list(summary.columns[:5]) == ["model", "n_runs", "n_diverged", "n_inconsistent", "n_ok"]
+    assert list(summary.columns[:6]) == ["model", "pass", "n_runs", "n_diverged", "n_inconsistent",
+                                         "n_ok"]
     counts = ", ".join(f"{s.model} {s.n_ok}/{s.n_inconsistent}/{s.n_diverged}" for s in summary.itertuples())
     assert f"runs ok/inconsistent/diverged: {counts} (of 2 each)" in r.stdout
     if summary.n_inconsistent.sum():

@@ -8,7 +8,8 @@ vectorised over leading (time) dimensions.
 
 Each formula is written once, as a scalar numba kernel that the compiled navigation loops
 call (:func:`quat_mult`, :func:`rotvec_to_quat`, :func:`quat_to_dcm_into`,
-:func:`quat_normalize_into`, :func:`euler_to_dcm_into`, :func:`wrap_angle`); the numpy
+:func:`quat_normalize_into`, :func:`euler_to_dcm_into`, :func:`wrap_angle`,
+:func:`quat_to_rotvec`); the numpy
 functions :func:`euler_to_dcm` and :func:`quat_to_dcm` loop over those kernels. The kernels
 are compiled with ``inline="always"``: numba inlines them into the calling loops, so a
 formula kept in one place costs no call.
@@ -61,6 +62,21 @@ def rotvec_to_quat(x, y, z):
         s = math.sin(a / 2) / a
         c = math.cos(a / 2)
     return c, s * x, s * y, s * z
+
+
+@njit(cache=True, inline="always")
+def quat_to_rotvec(q):
+    """Rotation vector (3-tuple, rad, angle in [0, pi]) of the unit quaternion ``q``
+    (4-indexable, scalar first); the inverse of :func:`rotvec_to_quat`.
+
+    ``r = 2 atan2(|v|, w) v / |v|`` with ``q`` taken with ``w >= 0`` (``q`` and ``-q`` are
+    the same rotation); below ``|v| = 1e-8`` the series ``2 atan2(s, w) / s = 2 / w``.
+    """
+    sign = -1.0 if q[0] < 0.0 else 1.0
+    w, x, y, z = sign * q[0], sign * q[1], sign * q[2], sign * q[3]
+    s = math.sqrt(x * x + y * y + z * z)
+    k = 2.0 / w if s < 1e-8 else 2.0 * math.atan2(s, w) / s
+    return k * x, k * y, k * z
 
 
 @njit(cache=True, inline="always")

@@ -19,6 +19,7 @@
 #   figures      write figures/ (PNG and PDF): true or false
 #   progress     progress bar on stderr: true or false
 #   figure_runs  runs whose full per-epoch series are kept for figures
+#   smoother     true adds the RTS-smoothed pass of every model (a `pass` column in the tables)
 # and the groups: trajectory, imu, gnss, model (the filter models), tuning (filter tuning =
 # the imu spec with every non-null value there instead), init (sd of the initial navigation
 # errors; the truth is perturbed, P0 matches), filter.cov_rate_hz (covariance propagation

@@ -81,6 +81,7 @@ class Config:
     figures: Any = field(default=True, metadata=value_kind("bool"))   # write figures/ (PNG and PDF)
     progress: Any = field(default=True, metadata=value_kind("bool"))  # progress bar on stderr
     figure_runs: int = 1         # runs whose full per-epoch series are kept for figures
+    smoother: Any = field(default=False, metadata=value_kind("bool"))  # add the RTS-smoothed pass
     trajectory: TrajectoryConf = field(default_factory=TrajectoryConf)  # type: ignore[valid-type]
     imu: ImuConf = field(default_factory=ImuConf)
     gnss: GnssConf = field(default_factory=GnssConf)
@@ -106,7 +107,7 @@ def check_run_options(c) -> None:
     check(c.figure_runs >= 0, "figure_runs", f"must be non-negative, got {c.figure_runs}")
     check(c.figure_runs <= MAX_FIGURE_RUNS, "figure_runs",
           f"must be at most {MAX_FIGURE_RUNS}, got {c.figure_runs}")
-    for k in ("figures", "progress"):
+    for k in ("figures", "progress", "smoother"):
         check(isinstance(c[k], bool), k, f"must be true or false, got {c[k]!r}")
     if c.backend == "dask":
         check(_importable("dask") and _importable("distributed"), "backend",
@@ -258,6 +259,7 @@ def validate_typed(c: DictConfig, given: Iterable[str] | None = None) -> StudySp
         config=_fingerprinted(plain(c), replay, given), kind=c.kind, replay=replay,
         export=export if c.kind == "export" else None,
         exclude_inconsistent=bool(c.metrics.exclude_inconsistent), rate_hz=float(c.metrics.rate_hz),
+        smoother=bool(c.smoother),
         imu_datasheet={"rate_hz": rate, "gyro": dict(c.imu.gyro), "accel": dict(c.imu.accel)},
         notes=notes)
 

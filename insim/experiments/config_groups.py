@@ -476,12 +476,12 @@ REPLAY_SIMULATION_KEYS = {
 REPLAY_ACTING_KEYS = (
     "kind", "models", "compare", "model", "imu", "tuning", "gnss.rate_hz", "gnss.sd_n_m", "gnss.sd_e_m",
     "gnss.sd_d_m", "gnss.sd_scale", "gnss.lever_arm_m", "gnss.lever_arm_sd_m", "gnss.outages", "init",
-    "filter", "metrics", "data")
+    "filter", "metrics", "data", "smoother")
 """The keys (or groups) that act in a replay: the models and their tuning (``imu`` is the
 filter's datasheet, ``imu.rate_hz`` must be the log's rate, ``tuning`` overrides it), the
 GNSS options of :class:`GnssConf`, ``init`` (the filter's initial sds, P0: a replay starts
-at the reference or ``data.init`` without perturbing it), the filter, the metrics and the
-data."""
+at the reference or ``data.init`` without perturbing it), the filter, the smoother, the
+metrics and the data."""
 REPLAY_HARMLESS_KEYS = ("name", "seeds", "n_jobs", "backend", "dask_address", "figures", "progress",
                         "figure_runs")
 """The keys that run a replay without changing its results (``seeds`` must be 1)."""

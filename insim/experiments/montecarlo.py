@@ -75,13 +75,14 @@ from ..base.records import nearest_index
 from ..base.rotations import dcm_to_euler
 from ..formats.solutions import write_solution
 from ..navigation import ekf as nav_filter
+from ..navigation import smoother
 from ..navigation.error_state import N_NAV, QUANTITIES
 from ..simulation import scenario
 from . import rundir
 from .rundir import RunDirError, RunDirLock
 from .study import StudySpec, fingerprint
 
-RUN_COLUMNS = ["model", "seed", "pos_rms_m", "pos_max_m", "vel_rms_mps", "roll_rms_deg",
+RUN_COLUMNS = ["model", "pass", "seed", "pos_rms_m", "pos_max_m", "vel_rms_mps", "roll_rms_deg",
                "pitch_rms_deg", "heading_rms_deg", "nees_nav", "diverged"]
 EXTRA_COLUMNS = ["nis", "nees_full", "pos_sd_m", "vel_sd_mps", "roll_sd_deg", "pitch_sd_deg",
                  "heading_sd_deg", "innov_rms_m", "resid_rms_m", "n_states", "base_seed"]
@@ -96,11 +97,15 @@ GAP_COLUMNS = ["start_s", "end_s", "duration_s", "pos_max_m", "pos_end_m", "vel_
 STATUS_COLUMNS = ["status", "reason"]
 """The last columns of ``runs.csv``: the run's verdict, ok | inconsistent | diverged, and why
 (:func:`insim.analysis.metrics.consistency_verdict`)."""
-NON_METRICS = {"model", "seed", "diverged", "n_states", "base_seed", *STATUS_COLUMNS}
-RESULTS_VERSION = 4
+NON_METRICS = {"model", "pass", "seed", "diverged", "n_states", "base_seed", *STATUS_COLUMNS}
+PASSES = ("forward", "smoothed")
+"""The passes of a model: the filter, and with ``StudySpec.smoother`` the RTS smoother over it
+(:mod:`insim.navigation.smoother`). Both are stored in the model's result file."""
+RESULTS_VERSION = 5
 """Layout of the stored results; a stored result of another version is recomputed (2: rows
 carry ``status`` and ``reason``; 3: records at ``metrics.rate_hz`` with outages scored; 4:
-the figure runs carry the navigation solution).
+the figure runs carry the navigation solution; 5: rows carry their ``pass``, and a smoothed
+pass may be stored beside the forward one).
 Bump it whenever ``run_task``'s rows or series change."""
 BOOTSTRAP_RESAMPLES = 9999
 """Resamples of the BCa bootstrap intervals of ``summary.csv``."""
@@ -120,7 +125,10 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
     Always, at the epoch records (the GNSS epochs and a 1 Hz grid,
     :func:`insim.base.records.record_indices`): ``t_s`` (e,) times from the start (s),
     ``nees_nav`` (e,) NEES / 9 and ``nis_epoch`` (e,) NIS / 3 (NaN at records without a
-    GNSS epoch); at the GNSS epochs ``gnss_t_s`` (g,) and ``nis`` (g,) NIS / 3; the GNSS
+    GNSS epoch), ``epoch_err`` (e, 9) the errors against truth (position NED m, velocity
+    NED m/s, roll, pitch, heading rad; NaN without truth) and ``epoch_sd`` (e, 9) the filter
+    sds of the same quantities, both float32 (for studies across runs: 130 kB each per flight
+    hour); at the GNSS epochs ``gnss_t_s`` (g,) and ``nis`` (g,) NIS / 3; the GNSS
     gaps ``gaps`` (k, 2) s from the start and one row per gap ``outages`` (k, 7), columns
     :data:`GAP_COLUMNS`. With ``track``: the flown ground track for the flight figure,
     ``track_t_s`` (k,) s and ``track_lla`` (k, 3) rad/rad/m at about 1 Hz
@@ -136,7 +144,11 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
     if len(sol.gnss_time):
         at = np.searchsorted(sol.record_index, nearest_index(sc.time, sol.gnss_time))
         nis_rec[np.clip(at, 0, len(nis_rec) - 1)] = row_series["nis"]
+    err = row_series["err"]
     out = {"t_s": row_series["t_s"][rows], "nees_nav": row_series["nees_nav"][rows],
+           "epoch_err": np.c_[err.nav[rows, :6], err.rph[rows]].astype(np.float32),
+           "epoch_sd": np.c_[sol.sigma[rows, :6], metrics.euler_sigma(sol)[rows]].astype(
+               np.float32),
            "nis_epoch": nis_rec[rows], "gnss_t_s": sol.gnss_time - sc.time[0],
            "nis": row_series["nis"], "gaps": row_series["gaps"],
            "outages": np.array([[o[c] for c in GAP_COLUMNS] for o in row_series["outages"]],
@@ -145,7 +157,6 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
         out["track_t_s"], out["track_lla"] = metrics.flown_track(sc)
     if not full:
         return out
-    err = row_series["err"]
     out.update(
         t0_s=np.float64(sc.time[0]), rec_epoch=sol.epoch, sol_lla=sol.lla, sol_vel_n=sol.vel_n,
         sol_rph=dcm_to_euler(np.nan_to_num(sol.C_bn)), rec_t_s=row_series["t_s"], nav_err=err.nav,
@@ -164,13 +175,23 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
     return out
 
 
+def _scored(spec: StudySpec, sol, sc, name: str, run: int, full: bool) -> dict:
+    """One pass's runs.csv row and stored series."""
+    row, ser = metrics.run_metrics(sol, sc, spec.skip_s)
+    verdict = metrics.consistency_verdict(sol, ser, spec.skip_s)
+    row.update(model=name, seed=run, n_states=sol.model.n_states, base_seed=spec.seed,
+               status=verdict.status, reason=verdict.reason)
+    row["pass"] = sol.pass_name
+    return {"row": row, "series": _series(sol, sc, ser, full, track=run == TRACK_RUN)}
+
+
 def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict:
     """Realise run ``run`` (or load the replayed log) and run the given models on it.
 
     The scenario keeps its truth at the records of ``spec.rate_hz`` and every model records
-    there. Returns {model: {"row": runs.csv row, "series": per-epoch arrays}}; ``full``
-    keeps the figure series (see :func:`_series`), and run :data:`TRACK_RUN` carries the
-    flown track.
+    there. Returns {model: {"row": runs.csv row, "series": per-epoch arrays}}, with
+    ``"smoothed"`` the same for the smoothed pass when ``spec.smoother``; ``full`` keeps the
+    figure series (see :func:`_series`), and run :data:`TRACK_RUN` carries the flown track.
     """
     if spec.replay is not None:
         from ..simulation.replay import replay_scenario
@@ -180,15 +201,12 @@ def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict:
         sc = scenario.build(spec.scenario, spec.seed, run, rate_hz=spec.rate_hz)
     out = {}
     for name in models:
-        model = spec.models[name]
-        sol = nav_filter.run(model, sc.measurements, rate_hz=spec.rate_hz,
-                             cov_every=spec.cov_every)
-        row, ser = metrics.run_metrics(sol, sc, spec.skip_s)
-        verdict = metrics.consistency_verdict(sol, ser, spec.skip_s)
-        row.update(model=name, seed=run, n_states=model.n_states, base_seed=spec.seed,
-                   status=verdict.status, reason=verdict.reason)
-        out[name] = {"row": row, "series": _series(sol, sc, ser, full, track=run == TRACK_RUN)}
-        del sol, ser
+        sol = nav_filter.run(spec.models[name], sc.measurements, rate_hz=spec.rate_hz,
+                             cov_every=spec.cov_every, smoother=spec.smoother)
+        out[name] = _scored(spec, sol, sc, name, run, full)
+        if spec.smoother:
+            out[name]["smoothed"] = _scored(spec, smoother.smooth(sol), sc, name, run, full)
+        del sol
     return out
 
 
@@ -222,12 +240,26 @@ def _atomic(path: Path, write) -> None:
             os.unlink(tmp)
 
 
+SMOOTHED_PREFIX = "smoothed."
+"""Prefix of the smoothed pass's series in a result file (its row is ``_row_smoothed``)."""
+
+
 def save_result(path: Path, result: dict, fp: str) -> None:
+    """Write one (model, run) result: its forward row and series and, if present, its
+    smoothed pass (``result["smoothed"]``), with the fingerprint, the layout version and the
+    passes it holds (``_passes``)."""
+    arrays = {k: np.asarray(v) for k, v in result["series"].items()}
+    passes = ["forward"]
+    if "smoothed" in result:
+        arrays["_row_smoothed"] = np.asarray(json.dumps(result["smoothed"]["row"]))
+        arrays.update({SMOOTHED_PREFIX + k: np.asarray(v)
+                       for k, v in result["smoothed"]["series"].items()})
+        passes.append("smoothed")
+
     def write(tmp):
         with open(tmp, "wb") as f:
             np.savez(f, _row=json.dumps(result["row"]), _fingerprint=fp,
-                     _version=RESULTS_VERSION,
-                     **{k: np.asarray(v) for k, v in result["series"].items()})
+                     _version=RESULTS_VERSION, _passes=",".join(passes), **arrays)
     _atomic(path, write)
 
 
@@ -236,24 +268,34 @@ _UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 
 def load_result(path: Path) -> dict | None:
-    """A stored result: ``row``, ``fingerprint``, ``version`` and ``series``; None if the file
-    cannot be read (missing, empty, truncated, not an insim result)."""
+    """A stored result: ``row``, ``fingerprint``, ``version`` and ``series`` (the forward
+    pass), and ``"smoothed"`` (its ``row`` and ``series``) when the file holds that pass; None
+    if the file cannot be read (missing, empty, truncated, not an insim result)."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            return {"row": json.loads(str(z["_row"])), "fingerprint": str(z["_fingerprint"]),
-                    "version": int(z["_version"]) if "_version" in z.files else 1,
-                    "series": {k: z[k] for k in z.files if not k.startswith("_")}}
+            out = {"row": json.loads(str(z["_row"])), "fingerprint": str(z["_fingerprint"]),
+                   "version": int(z["_version"]) if "_version" in z.files else 1,
+                   "series": {k: z[k] for k in z.files
+                              if not k.startswith("_") and not k.startswith(SMOOTHED_PREFIX)}}
+            if "_row_smoothed" in z.files:
+                n = len(SMOOTHED_PREFIX)
+                out["smoothed"] = {"row": json.loads(str(z["_row_smoothed"])),
+                                   "series": {k[n:]: z[k] for k in z.files
+                                              if k.startswith(SMOOTHED_PREFIX)}}
+            return out
     except _UNREADABLE:
         return None
 
 
-def stored_header(path: Path) -> tuple[str, int] | None:
-    """``(fingerprint, version)`` of a stored result, reading nothing else (None if the file
-    cannot be read; results written before versions existed are version 1)."""
+def stored_header(path: Path) -> tuple[str, int, tuple[str, ...]] | None:
+    """``(fingerprint, version, passes)`` of a stored result, reading nothing else (None if
+    the file cannot be read; results written before versions existed are version 1, and
+    before passes were stored hold the forward pass)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             version = int(z["_version"]) if "_version" in z.files else 1
-            return str(z["_fingerprint"]), version
+            passes = tuple(str(z["_passes"]).split(",")) if "_passes" in z.files else ("forward",)
+            return str(z["_fingerprint"]), version, passes
     except _UNREADABLE:
         return None
 
@@ -282,12 +324,16 @@ def scan_results(spec: StudySpec, out_dir: Path) -> dict[str, list[Path]]:
     """Classify every stored result ``runs/<model>_run<r>.npz`` of a run directory.
 
     Returns lists of paths under ``"current"`` (this configuration, this layout),
-    ``"stale"`` (this configuration, an older layout: recompute), ``"damaged"`` (cannot be
-    read: recompute) and ``"foreign"`` (another configuration: its fingerprint differs from
-    this study's for that model, or the model is unknown to this configuration).
+    ``"stale"`` (this configuration, an older layout: recompute), ``"unsmoothed"`` (this
+    configuration without the smoothed pass a study with the smoother needs: recompute),
+    ``"damaged"`` (cannot be read: recompute) and ``"foreign"`` (another configuration: its
+    fingerprint differs from this study's for that model, or the model is unknown to this
+    configuration). The smoother is not part of the fingerprint: the forward pass does not
+    depend on it, and a study without the smoother uses the forward pass of any result.
     Temporary files of an interrupted write are ignored.
     """
-    out: dict[str, list[Path]] = {"current": [], "stale": [], "damaged": [], "foreign": []}
+    out: dict[str, list[Path]] = {"current": [], "stale": [], "unsmoothed": [], "damaged": [],
+                                  "foreign": []}
     runs_dir = Path(out_dir) / "runs"
     if not runs_dir.is_dir():
         return out
@@ -302,6 +348,8 @@ def scan_results(spec: StudySpec, out_dir: Path) -> dict[str, list[Path]]:
             out["foreign"].append(p)
         elif header[1] != RESULTS_VERSION:
             out["stale"].append(p)
+        elif spec.smoother and "smoothed" not in header[2]:
+            out["unsmoothed"].append(p)
         else:
             out["current"].append(p)
     return out
@@ -389,6 +437,8 @@ def missing(spec: StudySpec, out_dir: Path, note: Note | None = None,
                     "are damaged (empty, truncated or not insim results)")
         _note_files(note, [p for p in scan["stale"] if _in_study(spec, p)],
                     "was written by an older insim", "were written by an older insim")
+        _note_files(note, [p for p in scan["unsmoothed"] if _in_study(spec, p)],
+                    "has no smoothed pass", "have no smoothed pass")
     current = {_in_study(spec, p) for p in scan["current"]} - set(redo)
     todo: dict[int, list[str]] = {}
     for run in range(spec.seeds):
@@ -460,7 +510,8 @@ def load_all(spec: StudySpec, out_dir: Path) -> dict[tuple[str, int], dict]:
             r = load_result(p)
             if r is not None and r["fingerprint"] != fps[name]:
                 raise _foreign_error(out_dir, p)
-            if r is None or r["version"] != RESULTS_VERSION:
+            if r is None or r["version"] != RESULTS_VERSION or (
+                    spec.smoother and "smoothed" not in r):
                 bad.append((name, run))
                 bad_paths.append(p)
                 continue
@@ -470,12 +521,25 @@ def load_all(spec: StudySpec, out_dir: Path) -> dict[tuple[str, int], dict]:
     return out
 
 
-def runs_table(results: dict, model_order) -> pd.DataFrame:
-    rows = [r["row"] for r in results.values()]
+def passes_of(results: dict, smoothed: bool) -> dict[str, dict]:
+    """The results by pass: ``{"forward": {(model, run): result}, "smoothed": {...}}``, the
+    smoothed pass only when ``smoothed`` (a study with the smoother)."""
+    out = {"forward": results}
+    if smoothed:
+        out["smoothed"] = {k: r["smoothed"] for k, r in results.items() if "smoothed" in r}
+    return out
+
+
+def runs_table(results: dict, model_order, smoothed: bool = False) -> pd.DataFrame:
+    """One row per (model, pass, run), sorted by model (in ``model_order``), pass, run."""
+    rows = [{"pass": "forward", **r["row"]} for by_pass in passes_of(results, smoothed).values()
+            for r in by_pass.values()]
     df = pd.DataFrame(rows)
     df["model"] = pd.Categorical(df["model"], categories=list(model_order), ordered=True)
-    df = df.sort_values(["model", "seed"]).reset_index(drop=True)
+    df["pass"] = pd.Categorical(df["pass"], categories=list(PASSES), ordered=True)
+    df = df.sort_values(["model", "pass", "seed"]).reset_index(drop=True)
     df["model"] = df["model"].astype(str)
+    df["pass"] = df["pass"].astype(str)
     first = RUN_COLUMNS + [c for c in EXTRA_COLUMNS + OUTAGE_COLUMNS if c in df]
     last = [c for c in STATUS_COLUMNS if c in df]
     return df[first + [c for c in df.columns if c not in first + last] + last]
@@ -553,16 +617,23 @@ def _kept(runs: pd.DataFrame, exclude_inconsistent: bool) -> pd.Series:
     return (status == "ok") | ((status == "inconsistent") & (not exclude_inconsistent))
 
 
+def _with_pass(runs: pd.DataFrame) -> pd.DataFrame:
+    """``runs`` with a ``pass`` column (forward, for tables written before passes)."""
+    return runs if "pass" in runs else runs.assign(**{"pass": "forward"})
+
+
 def summary_table(runs: pd.DataFrame, exclude_inconsistent: bool = False) -> pd.DataFrame:
-    """Per model: counts ``n_runs, n_diverged, n_inconsistent, n_ok``, then per metric the
-    mean and BCa bootstrap 95 % interval over the runs kept (never the diverged ones; the
-    inconsistent ones unless ``exclude_inconsistent``)."""
+    """Per model and pass: counts ``n_runs, n_diverged, n_inconsistent, n_ok``, then per
+    metric the mean and BCa bootstrap 95 % interval over the runs kept (never the diverged
+    ones; the inconsistent ones unless ``exclude_inconsistent``)."""
     out = []
+    runs = _with_pass(runs)
     status = run_status(runs)
     kept = _kept(runs, exclude_inconsistent)
-    for name, g in runs.groupby("model", sort=False):
+    for (name, pass_), g in runs.groupby(["model", "pass"], sort=False):
         st = status[g.index]
-        row = {"model": name, "n_runs": len(g), "n_diverged": int((st == "diverged").sum()),
+        row = {"model": name, "pass": pass_, "n_runs": len(g),
+               "n_diverged": int((st == "diverged").sum()),
                "n_inconsistent": int((st == "inconsistent").sum()), "n_ok": int((st == "ok").sum())}
         ok = g[kept[g.index]]
         for c in metric_columns(runs):
@@ -571,17 +642,36 @@ def summary_table(runs: pd.DataFrame, exclude_inconsistent: bool = False) -> pd.
     return pd.DataFrame(out)
 
 
+COMPARE_COLUMNS = ["model_a", "pass_a", "model_b", "pass_b", "metric", "mean_diff", "ci95_lo",
+                   "ci95_hi", "p_value", "n_pairs", "rel_diff", "p_wilcoxon"]
+
+
+def compared_pairs(pairs, passes, models) -> list[tuple[str, str, str, str]]:
+    """``(model_a, pass_a, model_b, pass_b)`` of compare.csv: each configured model pair
+    within each pass, then, with the smoothed pass, each model smoothed against forward."""
+    out = [(a, p, b, p) for p in passes for a, b in pairs]
+    if "smoothed" in passes:
+        out += [(m, "smoothed", m, "forward") for m in models]
+    return out
+
+
 def compare_table(runs: pd.DataFrame, pairs, exclude_inconsistent: bool = False) -> pd.DataFrame:
     """Paired differences a - b per run: mean, Student-t interval, paired t-test and Wilcoxon
-    p, over the runs kept in both models (as in :func:`summary_table`). Differences can be
-    negative and are close to normal, so the t interval is the right one here."""
+    p, over the runs kept in both (as in :func:`summary_table`). Differences can be negative
+    and are close to normal, so the t interval is the right one here. ``pairs`` are model
+    pairs, compared in every pass of ``runs``, and each model's smoothed pass is compared
+    with its forward pass (:func:`compared_pairs`)."""
     out = []
+    runs = _with_pass(runs)
     kept = _kept(runs, exclude_inconsistent)
-    for a, b in pairs:
-        A = runs[runs.model == a].set_index("seed")
-        B = runs[runs.model == b].set_index("seed")
-        kA = kept[runs.model == a].set_axis(A.index)
-        kB = kept[runs.model == b].set_axis(B.index)
+    passes = [p for p in PASSES if (runs["pass"] == p).any()]
+    for a, pa, b, pb in compared_pairs(pairs, passes, runs["model"].unique()):
+        sa = (runs.model == a) & (runs["pass"] == pa)
+        sb = (runs.model == b) & (runs["pass"] == pb)
+        A = runs[sa].set_index("seed")
+        B = runs[sb].set_index("seed")
+        kA = kept[sa].set_axis(A.index)
+        kB = kept[sb].set_axis(B.index)
         both = A.index.intersection(B.index)
         ok = both[(kA.loc[both] & kB.loc[both]).to_numpy()]
         for c in metric_columns(runs):
@@ -595,11 +685,11 @@ def compare_table(runs: pd.DataFrame, pairs, exclude_inconsistent: bool = False)
             with warnings.catch_warnings():  # a metric without finite values (no truth)
                 warnings.simplefilter("ignore", RuntimeWarning)
                 base = float(np.nanmean(B.loc[ok, c])) if len(ok) else np.nan
-            out.append({"model_a": a, "model_b": b, "metric": c, "mean_diff": mean,
-                        "ci95_lo": lo, "ci95_hi": hi, "p_value": p, "n_pairs": len(d),
-                        "rel_diff": mean / base if base else np.nan, "p_wilcoxon": p_w})
-    return pd.DataFrame(out, columns=["model_a", "model_b", "metric", "mean_diff", "ci95_lo",
-                                      "ci95_hi", "p_value", "n_pairs", "rel_diff", "p_wilcoxon"])
+            out.append({"model_a": a, "pass_a": pa, "model_b": b, "pass_b": pb, "metric": c,
+                        "mean_diff": mean, "ci95_lo": lo, "ci95_hi": hi, "p_value": p,
+                        "n_pairs": len(d), "rel_diff": mean / base if base else np.nan,
+                        "p_wilcoxon": p_w})
+    return pd.DataFrame(out, columns=COMPARE_COLUMNS)
 
 
 def _kept_result(row: dict, exclude_inconsistent: bool) -> bool:
@@ -608,48 +698,63 @@ def _kept_result(row: dict, exclude_inconsistent: bool) -> bool:
 
 
 def nees_table(results: dict, spec: StudySpec) -> pd.DataFrame:
+    """Per model, pass and epoch record: the run-averaged NEES / 9 and NIS / 3 over the runs
+    kept, with their two-sided 95 % chi-square bands for that many runs."""
     frames = []
-    for name in spec.models:
-        ok = [results[(name, r)] for r in range(spec.seeds)
-              if _kept_result(results[(name, r)]["row"], spec.exclude_inconsistent)]
-        if not ok:
-            continue
-        t = ok[0]["series"]["t_s"]
-        ne = np.array([r["series"]["nees_nav"] for r in ok])
-        n = len(ok)
-        lo, hi = metrics.chi2_band(n, N_NAV)
-        with warnings.catch_warnings():  # an epoch without any NEES (no truth) is NaN
-            warnings.simplefilter("ignore", RuntimeWarning)
-            anees = np.nanmean(ne, axis=0)
-        df = pd.DataFrame({"model": name, "t_s": t, "anees_nav": anees,
-                           "lo95": lo, "hi95": hi, "n_runs": n})
-        nis = np.array([r["series"]["nis_epoch"] for r in ok])
-        nlo, nhi = metrics.chi2_band(n, 3)
-        with warnings.catch_warnings():  # an epoch record inside a GNSS gap has no NIS
-            warnings.simplefilter("ignore", RuntimeWarning)
-            df["anis"] = np.nanmean(nis, axis=0)
-        df["nis_lo95"], df["nis_hi95"] = nlo, nhi
-        frames.append(df)
+    for pass_, by_pass in passes_of(results, spec.smoother).items():
+        for name in spec.models:
+            frame = _nees_frame(by_pass, spec, name)
+            if frame is not None:
+                frame.insert(1, "pass", pass_)
+                frames.append(frame)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(
-        columns=["model", "t_s", "anees_nav", "lo95", "hi95"])
+        columns=["model", "pass", "t_s", "anees_nav", "lo95", "hi95"])
 
 
-def outages_table(results: dict, model_order) -> pd.DataFrame:
-    """One row per (model, run, GNSS gap): ``model``, ``seed``, ``outage`` (its number in
-    the run) and :data:`GAP_COLUMNS` (times from the start, s; errors at the gap's last
-    record and its worst inside it). Empty, with these columns, when no run had a gap."""
+def _nees_frame(results: dict, spec: StudySpec, name: str) -> pd.DataFrame | None:
+    """One model's and pass's rows of :func:`nees_table` (None: no run kept)."""
+    ok = [results[(name, r)] for r in range(spec.seeds)
+          if _kept_result(results[(name, r)]["row"], spec.exclude_inconsistent)]
+    if not ok:
+        return None
+    t = ok[0]["series"]["t_s"]
+    ne = np.array([r["series"]["nees_nav"] for r in ok])
+    n = len(ok)
+    lo, hi = metrics.chi2_band(n, N_NAV)
+    with warnings.catch_warnings():  # an epoch without any NEES (no truth) is NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        anees = np.nanmean(ne, axis=0)
+    df = pd.DataFrame({"model": name, "t_s": t, "anees_nav": anees,
+                       "lo95": lo, "hi95": hi, "n_runs": n})
+    nis = np.array([r["series"]["nis_epoch"] for r in ok])
+    nlo, nhi = metrics.chi2_band(n, 3)
+    with warnings.catch_warnings():  # an epoch record inside a GNSS gap has no NIS
+        warnings.simplefilter("ignore", RuntimeWarning)
+        df["anis"] = np.nanmean(nis, axis=0)
+    df["nis_lo95"], df["nis_hi95"] = nlo, nhi
+    return df
+
+
+def outages_table(results: dict, model_order, smoothed: bool = False) -> pd.DataFrame:
+    """One row per (model, pass, run, GNSS gap): ``model``, ``pass``, ``seed``, ``outage``
+    (its number in the run) and :data:`GAP_COLUMNS` (times from the start, s; errors at the
+    gap's last record and its worst inside it). Empty, with these columns, when no run had a
+    gap."""
     frames = []
+    by_pass = passes_of(results, smoothed)
     for name in model_order:
-        for (m, r), res in sorted(results.items(), key=lambda kv: kv[0][1]):
-            if m != name or not len(res["series"]["outages"]):
-                continue
-            df = pd.DataFrame(res["series"]["outages"], columns=GAP_COLUMNS)
-            df.insert(0, "outage", np.arange(len(df)))
-            df.insert(0, "seed", r)
-            df.insert(0, "model", name)
-            frames.append(df)
+        for pass_, res_of in by_pass.items():
+            for (m, r), res in sorted(res_of.items(), key=lambda kv: kv[0][1]):
+                if m != name or not len(res["series"]["outages"]):
+                    continue
+                df = pd.DataFrame(res["series"]["outages"], columns=GAP_COLUMNS)
+                df.insert(0, "outage", np.arange(len(df)))
+                df.insert(0, "seed", r)
+                df.insert(0, "pass", pass_)
+                df.insert(0, "model", name)
+                frames.append(df)
     if not frames:
-        return pd.DataFrame(columns=["model", "seed", "outage", *GAP_COLUMNS])
+        return pd.DataFrame(columns=["model", "pass", "seed", "outage", *GAP_COLUMNS])
     return pd.concat(frames, ignore_index=True)
 
 
@@ -660,44 +765,48 @@ def tables(spec: StudySpec, out_dir: Path) -> dict[str, pd.DataFrame]:
     """
     out_dir = Path(out_dir)
     results = load_all(spec, out_dir)
-    runs = runs_table(results, spec.models)
+    runs = runs_table(results, spec.models, spec.smoother)
     ex = spec.exclude_inconsistent
     t = {"runs": runs, "summary": summary_table(runs, ex),
          "compare": compare_table(runs, spec.compare, ex), "nees": nees_table(results, spec),
-         "outages": outages_table(results, spec.models)}
+         "outages": outages_table(results, spec.models, spec.smoother)}
     for name, df in t.items():
         write_csv(df, out_dir / f"{name}.csv")
     t["results"] = results
+    if spec.smoother:
+        t["smoothed"] = passes_of(results, True)["smoothed"]
     return t
-
-
-SOLUTION_PASS = "forward"
-"""The pass in the names of the solution files (a smoother will add ``smoothed``)."""
 
 
 def write_solutions(spec: StudySpec, results: dict, out_dir: Path) -> list[Path]:
     """Write ``solutions/<model>_<pass>_<run>.nav`` and ``.csv``
     (:func:`insim.formats.solutions.write_solution`) for every stored result that carries
-    the solution (the figure runs; a replay's one run). A replay writes every record
-    (``metrics.rate_hz``); a simulated study its epoch records (the GNSS epochs, 1 Hz inside
-    gaps), which keeps the files of a long study small. Times are the run's own (a log's
-    GPS seconds). Diverged records are left out. Returns the paths written."""
+    the solution (the figure runs; a replay's one run), for each pass of the study. A replay
+    writes every record (``metrics.rate_hz``); a simulated study its epoch records (the GNSS
+    epochs, 1 Hz inside gaps), which keeps the files of a long study small. Times are the
+    run's own (a log's GPS seconds). Diverged records are left out. Returns the paths
+    written."""
     written: list[Path] = []
-    for (model, run), res in sorted(results.items(), key=lambda kv: (kv[0][1], kv[0][0])):
-        s = res["series"]
-        if "sol_lla" not in s:
-            continue
-        keep = np.isfinite(s["sol_lla"][:, 0])
-        if spec.replay is None:
-            keep &= s["rec_epoch"].astype(bool)
-        sensors = {q: (s[f"est_{q}"][keep], s[f"sd_{q}"][keep]) for q in QUANTITIES
-                   if f"est_{q}" in s}
-        stem = Path(out_dir) / "solutions" / f"{model}_{SOLUTION_PASS}_{run:05d}"
-        written += write_solution(
-            stem, s["rec_t_s"][keep] + float(s["t0_s"]), s["sol_lla"][keep], s["sol_vel_n"][keep],
-            s["sol_rph"][keep], s["sigma"][keep][:, :3], s["sigma"][keep][:, 3:6],
-            s["rph_sigma"][keep], sensors)
+    for pass_, by_pass in passes_of(results, spec.smoother).items():
+        for (model, run), res in sorted(by_pass.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+            written += _write_solution(spec, res["series"], Path(out_dir) / "solutions"
+                                       / f"{model}_{pass_}_{run:05d}")
     return written
+
+
+def _write_solution(spec: StudySpec, s: dict, stem: Path) -> list[Path]:
+    """One result's solution files (none if it does not carry the solution)."""
+    if "sol_lla" not in s:
+        return []
+    keep = np.isfinite(s["sol_lla"][:, 0])
+    if spec.replay is None:
+        keep &= s["rec_epoch"].astype(bool)
+    sensors = {q: (s[f"est_{q}"][keep], s[f"sd_{q}"][keep]) for q in QUANTITIES
+               if f"est_{q}" in s}
+    return list(write_solution(
+        stem, s["rec_t_s"][keep] + float(s["t0_s"]), s["sol_lla"][keep], s["sol_vel_n"][keep],
+        s["sol_rph"][keep], s["sigma"][keep][:, :3], s["sigma"][keep][:, 3:6],
+        s["rph_sigma"][keep], sensors))
 
 
 def run_study(spec: StudySpec, out_dir: Path, note: Note | None = _stderr_note) -> dict:

@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 
 from ..base import earth, units
 from ..navigation.error_state import POS, VEL
+from .report import label, labels
 
 MODEL_COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
 STYLE = {"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}
@@ -31,6 +32,11 @@ def _figure(nrows=1, ncols=1, height=2.2, width=7.0, sharex=True):
         ax.grid(True, alpha=0.3)
         ax.tick_params(labelsize=8)
     return fig, axes
+
+
+def figure_grid(nrows=1, ncols=1, height=2.2, width=7.0, sharex=True):
+    """A new figure with a grid of axes in the house style: ``(fig, axes (nrows, ncols))``."""
+    return _figure(nrows, ncols, height, width, sharex)
 
 
 def save(fig: Figure, path: Path, pdf: bool = True) -> None:
@@ -134,9 +140,13 @@ def nees_figure(nees_df, title="Navigation consistency (run-averaged NEES / 9)",
     a = ax[0, 0]
     if gaps is not None and len(gaps):
         shade_gaps(a, gaps)
-    for j, (name, g) in enumerate(nees_df.groupby("model", sort=False)):
-        c = MODEL_COLORS[j % len(MODEL_COLORS)]
-        a.semilogy(g["t_s"], g["anees_nav"], lw=0.7, color=c, label=name)
+    models = list(dict.fromkeys(nees_df["model"]))
+    nees_df = nees_df.assign(_label=labels(nees_df))
+    for name, g in nees_df.groupby("_label", sort=False):
+        c = MODEL_COLORS[models.index(g["model"].iloc[0]) % len(MODEL_COLORS)]
+        smoothed = "pass" in g and g["pass"].iloc[0] == "smoothed"
+        a.semilogy(g["t_s"], g["anees_nav"], lw=0.7, color=c, label=name,
+                   ls="--" if smoothed else "-")
     g0 = nees_df.iloc[0]
     a.axhspan(g0["lo95"], g0["hi95"], color="0.8", alpha=0.6,
               label=f"95 % band ({int(g0['n_runs'])} runs)")
@@ -149,19 +159,20 @@ def nees_figure(nees_df, title="Navigation consistency (run-averaged NEES / 9)",
 
 
 def distribution_figure(runs, metrics_units: dict, title="Errors over the Monte Carlo runs") -> Figure:
-    """Box plots per model of per-run metrics (one panel per metric)."""
-    names = list(dict.fromkeys(runs["model"]))
+    """Box plots per model (and pass) of per-run metrics (one panel per metric)."""
+    runs = runs.assign(_label=labels(runs))
+    names = list(dict.fromkeys(runs["_label"]))
     ok = runs[~runs["diverged"].astype(bool)]
     fig, ax = _figure(1, len(metrics_units), height=3.0, width=2.2 * len(metrics_units), sharex=False)
-    for i, (col, label) in enumerate(metrics_units.items()):
+    for i, (col, ylabel) in enumerate(metrics_units.items()):
         a = ax[0, i]
-        data = [ok.loc[ok.model == n, col].to_numpy(float) for n in names]
+        data = [ok.loc[ok["_label"] == n, col].to_numpy(float) for n in names]
         bp = a.boxplot(data, patch_artist=True, widths=0.6)
         a.set_xticks(range(1, len(names) + 1), names)
         for j, patch in enumerate(bp["boxes"]):
             patch.set_facecolor(MODEL_COLORS[j % len(MODEL_COLORS)])
             patch.set_alpha(0.5)
-        a.set_ylabel(label)
+        a.set_ylabel(ylabel)
     fig.suptitle(title)
     return fig
 
@@ -270,4 +281,60 @@ def study_figures(spec, tables: dict, out_dir: Path) -> list[Path]:
         written.append(out_dir / "distributions.png")
     for run in range(min(spec.figure_runs, spec.seeds)):
         written += model_figures(tables["results"], run, list(spec.models), out_dir)
+        if "smoothed" in tables:
+            written += model_figures(tables["smoothed"], run, list(spec.models),
+                                     out_dir / "smoothed")
+            written += passes_figures(tables["results"], tables["smoothed"], run,
+                                      list(spec.models), out_dir)
+    return written
+
+
+def passes_figure(forward: dict, smoothed: dict, model: str, run: int, color: str) -> Figure:
+    """Forward against smoothed for one model and run: the errors against truth (position and
+    velocity as 3-D norms, roll, pitch, heading), each over its +-1 sigma band (shaded; the
+    norm's band is the RSS of the three sigmas), GNSS gaps shaded."""
+    t = forward["rec_t_s"]
+    gaps = forward.get("gaps")
+
+    def norm(key, cols):
+        return lambda s: np.linalg.norm(s[key][:, cols], axis=1)
+
+    def column(key, i):
+        return lambda s: s[key][:, i]
+
+    panels = [("position [m]", norm("nav_err", POS), norm("sigma", POS), 1.0, True),
+              ("velocity [m/s]", norm("nav_err", VEL), norm("sigma", VEL), 1.0, True)]
+    for i, name in enumerate(("roll", "pitch", "heading")):
+        panels.append((f"{name} [deg]", column("rph_err", i), column("rph_sigma", i),
+                       1 / units.DEG, False))
+    fig, ax = _figure(len(panels), 1, height=1.7)
+    for k, (ylabel, err, sig, scale, is_norm) in enumerate(panels):
+        a = ax[k, 0]
+        if gaps is not None and len(gaps):
+            shade_gaps(a, gaps, label=k == 0)
+        for pass_, s, c in (("forward", forward, color), ("smoothed", smoothed, "k")):
+            e, sd = err(s) * scale, sig(s) * scale
+            a.fill_between(t, 0 if is_norm else -sd, sd, color=c, alpha=0.15, lw=0)
+            a.plot(t, e, lw=0.6, color=c, label=f"{label(model, pass_)} (error, +-1 sigma)")
+        a.set_ylabel(ylabel)
+    ax[-1, 0].set_xlabel("time [s]")
+    ax[0, 0].set_title(f"{model}: forward against smoothed (run {run})")
+    ax[0, 0].legend(loc="upper right", fontsize=7, ncol=3)
+    return fig
+
+
+def passes_figures(forward: dict, smoothed: dict, run: int, models, out_dir: Path) -> list[Path]:
+    """:func:`passes_figure` of each model's run ``run`` (those stored with figure series
+    and a truth) as ``passes_<model>``."""
+    written = []
+    for j, m in enumerate(models):
+        fw, sm = forward.get((m, run)), smoothed.get((m, run))
+        if fw is None or sm is None or "nav_err" not in fw["series"]:
+            continue
+        if not np.isfinite(fw["series"]["nav_err"]).any():
+            continue
+        fig = passes_figure(fw["series"], sm["series"], m, run, MODEL_COLORS[j % len(MODEL_COLORS)])
+        path = Path(out_dir) / f"passes_{m}"
+        save(fig, path)
+        written.append(path.with_suffix(".png"))
     return written

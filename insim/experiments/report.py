@@ -46,6 +46,20 @@ def _fmt(v: float, unit: str) -> str:
     return f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
 
 
+def label(model: str, pass_: str | None = "forward") -> str:
+    """How the console and the figures name a model's pass: the model for the forward pass
+    (or none given), ``"<model> smoothed"`` for the smoothed one."""
+    return model if pass_ is None or pass_ == "forward" or pd.isna(pass_) else f"{model} {pass_}"
+
+
+def labels(df: pd.DataFrame, model: str = "model", pass_: str = "pass") -> pd.Series:
+    """:func:`label` of every row of a table with a model and (maybe) a pass column."""
+    if pass_ not in df:
+        return df[model].astype(str)
+    return pd.Series([label(m, p) for m, p in zip(df[model], df[pass_], strict=True)],
+                     index=df.index, dtype=object)
+
+
 def accuracy_table(summary: pd.DataFrame) -> pd.DataFrame:
     """Per model: mean over runs with its 95 % interval, in the paper's units (the value
     alone where there is no interval, e.g. a single replayed log; quantities no model has a
@@ -53,16 +67,16 @@ def accuracy_table(summary: pd.DataFrame) -> pd.DataFrame:
     rows = []
     gaps = "outage_s_mean" in summary and bool(np.nanmax(summary["outage_s_mean"].to_numpy(float),
                                                          initial=0.0) > 0)
-    for label, col, scale, unit in ACCURACY_ROWS + (OUTAGE_ROWS if gaps else []):
+    for name, col, scale, unit in ACCURACY_ROWS + (OUTAGE_ROWS if gaps else []):
         if f"{col}_mean" not in summary:
             continue
         if not np.isfinite(summary[f"{col}_mean"].to_numpy(float)).any():
             continue
-        row = {"quantity": label, "unit": unit}
-        for _, s in summary.iterrows():
+        row = {"quantity": name, "unit": unit}
+        for (_, s), lab in zip(summary.iterrows(), labels(summary), strict=True):
             m, lo, hi = (s[f"{col}_{k}"] * scale for k in ("mean", "ci95_lo", "ci95_hi"))
             interval = f" [{_fmt(lo, unit)}, {_fmt(hi, unit)}]" if np.isfinite(lo) else ""
-            row[s["model"]] = f"{_fmt(m, unit)}{interval}"
+            row[lab] = f"{_fmt(m, unit)}{interval}"
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -90,11 +104,12 @@ def compare_lines(compare: pd.DataFrame, metrics=("pos_rms_m", "heading_rms_deg"
     for _, r in compare[compare.metric.isin(metrics)].iterrows():
         if not np.isfinite(r.mean_diff):
             continue
+        a, b = label(r.model_a, r.get("pass_a")), label(r.model_b, r.get("pass_b"))
         if r.n_pairs < 2:  # one run (a replayed log): the difference, no statistics
-            out.append(f"  {r.model_a} - {r.model_b} {r.metric}: {r.mean_diff:+.4g} "
+            out.append(f"  {a} - {b} {r.metric}: {r.mean_diff:+.4g} "
                        f"({100 * r.rel_diff:+.1f} %), one run: no interval or test")
             continue
-        out.append(f"  {r.model_a} - {r.model_b} {r.metric}: {r.mean_diff:+.4g} "
+        out.append(f"  {a} - {b} {r.metric}: {r.mean_diff:+.4g} "
                    f"[{r.ci95_lo:+.4g}, {r.ci95_hi:+.4g}] ({100 * r.rel_diff:+.1f} %), "
                    f"p = {r.p_value:.2g} (paired t), n = {r.n_pairs}")
     return out
@@ -106,20 +121,21 @@ def status_lines(runs: pd.DataFrame, summary: pd.DataFrame, excluded: bool = Fal
     for inconsistent runs kept in the means (which tests failed, and the worst case) and one
     line per diverged run (which test tripped, when), at most ``max_listed`` per model.
     ``excluded``: the means leave the inconsistent runs out (``exclude_inconsistent``)."""
-    counts = ", ".join(f"{r.model} {r.n_ok}/{r.n_inconsistent}/{r.n_diverged}"
-                       for r in summary.itertuples())
+    counts = ", ".join(f"{lab} {r.n_ok}/{r.n_inconsistent}/{r.n_diverged}"
+                       for r, lab in zip(summary.itertuples(), labels(summary), strict=True))
     lines = [f"runs ok/inconsistent/diverged: {counts} (of {int(summary.n_runs.max())} each)"]
     if "status" not in runs:
         return lines
     reason = runs["reason"].fillna("").astype(str)
+    runs = runs.assign(_label=labels(runs))
     bad = runs[runs["status"] == "inconsistent"]
     if len(bad):
         kept = "left out of" if excluded else "KEPT in"
         lines.append(f"WARNING: {len(bad)} of {len(runs)} runs are INCONSISTENT (a chi-square "
                      f"test of their NIS or NEES failed) and are {kept} the means and "
                      "intervals below:")
-        for model, g in bad.groupby("model", sort=False):
-            n = int((runs.model == model).sum())
+        for model, g in bad.groupby("_label", sort=False):
+            n = int((runs["_label"] == model).sum())
             r = reason[g.index]
             n_nis = int(r.str.contains("NIS:").sum())
             n_nees = int(r.str.contains("NEES:").sum())
@@ -129,7 +145,7 @@ def status_lines(runs: pd.DataFrame, summary: pd.DataFrame, excluded: bool = Fal
                          f"{reason[worst.name]}")
         lines.append("  (runs.csv: columns status, reason)")
     div = runs[runs["status"] == "diverged"]
-    for model, g in div.groupby("model", sort=False):
+    for model, g in div.groupby("_label", sort=False):
         for row in g.head(max_listed).itertuples():
             lines.append(f"diverged: {model} run {int(row.seed)}: {reason[row.Index]} "
                          "(left out of the means)")
@@ -158,7 +174,7 @@ def coverage_lines(runs: pd.DataFrame, outages: pd.DataFrame, skip_s: float,
     more = f" and {len(spans) - max_listed} more" if len(spans) > max_listed else ""
     lines = [line + f"; FREE-INERTIAL (no GNSS) for {total:.1f} s: {listed}{more} "
              "(outages.csv; scored in the outage rows below)"]
-    worst = outages.groupby("model", sort=False)["pos_end_m"].max()
+    worst = outages.assign(_label=labels(outages)).groupby("_label", sort=False)["pos_end_m"].max()
     lines.append("  worst position error at an outage's end: "
                  + ", ".join(f"{m} {v:.3g} m" for m, v in worst.items()))
     return lines
@@ -179,8 +195,9 @@ def console_summary(spec, tables: dict, out_dir: Path) -> str:
     if len(nees):
         nees = nees[(nees.t_s >= spec.skip_s) & nees.anees_nav.notna()]
     if len(nees):
-        inside = nees.assign(ok=(nees.anees_nav >= nees.lo95) & (nees.anees_nav <= nees.hi95))
-        frac = inside.groupby("model", sort=False)["ok"].mean()
+        inside = nees.assign(ok=(nees.anees_nav >= nees.lo95) & (nees.anees_nav <= nees.hi95),
+                             _label=labels(nees))
+        frac = inside.groupby("_label", sort=False)["ok"].mean()
         lines += ["", f"epochs after {spec.skip_s:g} s with ANEES inside its 95 % band: "
                   + ", ".join(f"{m} {100 * v:.0f} %" for m, v in frac.items())]
     return "\n".join(lines)

@@ -40,18 +40,21 @@ class StudySpec:
     exclude_inconsistent: bool = False  # leave inconsistent runs out of the means (see montecarlo)
     rate_hz: float = 10.0  # record and scoring rate (metrics.rate_hz), GNSS epochs always included
     notes: list = field(default_factory=list)  # what validation chose for the user, said on the console
+    smoother: bool = False  # add the RTS-smoothed pass of every model (insim.navigation.smoother)
 
 
 def fingerprint(spec: StudySpec, model: str) -> str:
     """A short hash of everything that determines one model's per-run results: the scenario
     (trajectory, IMU, GNSS, initial errors, base seed), the filter tuning and that model's
     blocks; not seeds, n_jobs, backend, figures, which runs the means keep
-    (``metrics.exclude_inconsistent``) or the other models. A resumed run reuses a stored
+    (``metrics.exclude_inconsistent``), the other models, or the smoother (it adds a pass
+    without changing the forward one; a result without the smoothed pass a study needs is
+    recomputed, :func:`insim.experiments.montecarlo.scan_results`). A resumed run reuses a stored
     result only when its fingerprint matches; a run directory holding results of another
     fingerprint is refused (:func:`insim.experiments.montecarlo.check_results`)."""
     cfg = {k: v for k, v in spec.config.items()
            if k not in ("seeds", "n_jobs", "backend", "dask_address", "figures", "progress",
-                        "figure_runs", "compare", "name", "models", "model")}
+                        "figure_runs", "compare", "name", "models", "model", "smoother")}
     if isinstance(cfg.get("metrics"), dict) and "exclude_inconsistent" in cfg["metrics"]:
         cfg["metrics"] = {k: v for k, v in cfg["metrics"].items() if k != "exclude_inconsistent"}
     cfg["model"] = spec.config["model"][model]

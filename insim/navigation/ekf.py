@@ -48,7 +48,13 @@ from numba import njit
 
 from ..base import earth
 from ..base.records import NAV_LLA, NAV_QUAT, NAV_SIZE, NAV_VEL, Measurements, record_indices
-from ..base.rotations import quat_mult, quat_normalize_into, quat_to_dcm, rotvec_to_quat
+from ..base.rotations import (
+    quat_mult,
+    quat_normalize_into,
+    quat_to_dcm,
+    quat_to_rotvec,
+    rotvec_to_quat,
+)
 from . import kalman, measurements
 from .error_state import (
     P_GAUSS_MARKOV,
@@ -60,6 +66,7 @@ from .error_state import (
     FilterModel,
     build_FT,
 )
+from .nodes import Nodes, node_count
 from .strapdown import step
 
 STATUS_OK, STATUS_DIVERGED = 0, 1
@@ -237,6 +244,36 @@ def feedback(nav, prev, est, dx):
 
 
 @njit(cache=True, error_model="numpy")
+def difference(nav_ref, est_ref, nav, est):
+    """The error state ``dx`` (n,) that :func:`feedback` applies to ``(nav_ref, est_ref)``
+    to give ``(nav, est)``: its exact inverse, the difference on the manifold::
+
+        dr_N = (lat_ref - lat)(R_M + h_ref),  dr_E = (lon_ref - lon)(R_N + h_ref) cos lat_ref,
+        dr_D = h - h_ref,  dv_n = v_ref - v,  phi = rotvec(q q_ref^-1),  dx[9:] = est - est_ref
+
+    (``lon_ref - lon`` wrapped to [-pi, pi); radii at ``lat_ref``). In the filter's
+    convention ``dx`` is the error of ``nav_ref`` against ``nav`` taken as the truth: the
+    smoother (:mod:`insim.navigation.smoother`) uses it for the smoothed state against the
+    stored predicted one."""
+    lat, h = nav_ref[0], nav_ref[2]
+    Rm = earth.meridian_radius(lat) + h
+    Rn = (earth.prime_vertical_radius(lat) + h) * math.cos(lat)
+    dx = np.zeros(len(est))
+    dx[0] = (lat - nav[0]) * Rm
+    dlon = nav_ref[1] - nav[1]
+    dx[1] = ((dlon + math.pi) % (2.0 * math.pi) - math.pi) * Rn
+    dx[2] = nav[2] - h
+    for i in range(3):
+        dx[3 + i] = nav_ref[3 + i] - nav[3 + i]
+    qr = nav_ref[6:10]
+    phi = quat_to_rotvec(quat_mult(nav[6:10], (qr[0], -qr[1], -qr[2], -qr[3])))
+    dx[6], dx[7], dx[8] = phi[0], phi[1], phi[2]
+    for i in range(9, len(est)):
+        dx[i] = est[i] - est_ref[i]
+    return dx
+
+
+@njit(cache=True, error_model="numpy")
 def divergence(P, nav, z):
     """Divergence tests after an update: ``(reason, state, value)`` with reason one of
     ``REASON_NONE``, ``REASON_COV`` (a covariance entry not finite), ``REASON_NAV`` (the
@@ -281,11 +318,48 @@ def record(j, jf, nav, P, est, rec):
 
 
 @njit(cache=True, error_model="numpy")
-def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout):
+def node_prior(nodes, jn, t, ig, nav, est, P, Phi_acc):
+    """Smoother node ``jn`` at time ``t`` (GNSS epoch ``ig``, -1 for none): the predicted
+    state and covariance and the transition since the previous node, into ``nodes``
+    (:class:`insim.navigation.nodes.Nodes` as a tuple); resets ``Phi_acc`` to I. Nothing
+    is written past the arrays' end (the caller counts)."""
+    n_time, n_gnss, n_nav_p, n_est_p, n_P_p, n_Phi = nodes[0], nodes[1], nodes[2], nodes[3], \
+        nodes[4], nodes[5]
+    if jn < len(n_time):
+        n_time[jn] = t
+        n_gnss[jn] = ig
+        n_nav_p[jn, :] = nav
+        n_est_p[jn, :] = est
+        n_P_p[jn, :, :] = P
+        n_Phi[jn, :, :] = Phi_acc
+    Phi_acc[:, :] = 0.0
+    for i in range(Phi_acc.shape[0]):
+        Phi_acc[i, i] = 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def node_post(nodes, jn, nav, est, P, H):
+    """The corrected state and covariance of smoother node ``jn`` and its measurement matrix
+    ``H`` (zeros at a node without an update)."""
+    n_nav, n_est, n_P, n_H = nodes[6], nodes[7], nodes[8], nodes[9]
+    if jn < len(n_nav):
+        n_nav[jn, :] = nav
+        n_est[jn, :] = est
+        n_P[jn, :, :] = P
+        n_H[jn, :, :] = H
+
+
+@njit(cache=True, error_model="numpy")
+def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout, nodes):
     """The run loop. ``imu = (time (n+1,), dtheta (n, 3), dv (n, 3))``, ``gnss = (time (g,),
     lla (g, 3), sd (g, 3))``, ``blocks`` as in :func:`close_interval`, ``rec`` as in
-    :func:`record`, ``gout = (z (g, 3), S (g, 3, 3), res (g, 3))``. Returns ``(status, k, jg,
-    reason, state, value)``: samples done, epochs done, and the divergence test that tripped."""
+    :func:`record`, ``gout = (z (g, 3), S (g, 3, 3), res (g, 3))``, ``nodes`` the smoother's
+    store (:class:`insim.navigation.nodes.Nodes` as a tuple; zero length when not
+    smoothing): a node at every update and at every epoch record whose IMU interval had no
+    update (:func:`node_prior`, :func:`node_post`), with the transition since the previous
+    node accumulated (:func:`insim.navigation.kalman.chain`). Returns ``(status, k, jg,
+    reason, state, value, jn)``: samples done, epochs done, the divergence test that tripped,
+    and the nodes made."""
     imu_t, dth_m, dv_m = imu
     g_t, g_lla, g_sd = gnss
     blk_off, blk_q, _, _ = blocks
@@ -305,13 +379,21 @@ def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout):
     compensation(est, blk_off, blk_q, comp)
     T, count, jg, jr, jf, first = 0.0, 0, 0, 0, 0, True
     n_g, n_rec, n_samples = len(g_t), len(rec_idx), dth_m.shape[0]
+    smooth, jn = len(nodes[0]) > 0, 0
+    Phi_acc, H0 = np.eye(n), np.zeros((3, n))
+    epoch = rec[1]
     if n_rec > 0 and rec_idx[0] == 0:
         jf = record(0, jf, nav, P, est, rec)
+        if smooth and epoch[0]:
+            node_prior(nodes, jn, imu_t[0], -1, nav, est, P, Phi_acc)
+            node_post(nodes, jn, nav, est, P, H0)
+            jn += 1
         jr = 1
     for k in range(n_samples):
         t_start, t_end = imu_t[k], imu_t[k + 1]
         dt = t_end - t_start
         frac_done = 0.0
+        updated = False
         while True:
             # next stop: a GNSS epoch inside this interval, or its end
             upd = jg < n_g and g_t[jg] <= t_end + 1e-9 * dt
@@ -331,23 +413,35 @@ def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout):
                 if close_interval(nav, est, T, sums, blocks, FT, Phi, w1):
                     compensation(est, blk_off, blk_q, comp)
                 kalman.propagate(P, Phi, FT, qc, T, w1, w2)
+                if smooth:
+                    kalman.chain(Phi, Phi_acc, w1)
                 T, count = 0.0, 0
             if not upd:
                 break
+            if smooth:
+                node_prior(nodes, jn, t_start + frac * dt, jg, nav, est, P, Phi_acc)
             dx = update(P, nav, est, o_lever, g_lla[jg], g_sd[jg], out_z[jg], H, R, out_S[jg],
                         out_res[jg])
             feedback(nav, prev, est, dx)
             compensation(est, blk_off, blk_q, comp)
+            if smooth:
+                node_post(nodes, jn, nav, est, P, H)
+                jn += 1
+                updated = True
             reason, state, value = divergence(P, nav, out_z[jg])
             if reason != REASON_NONE:
-                return STATUS_DIVERGED, k, jg, reason, state, value
+                return STATUS_DIVERGED, k, jg, reason, state, value, jn
             jg += 1
             if frac >= 1.0 - 1e-12 and not (jg < n_g and g_t[jg] <= t_end + 1e-9 * dt):
                 break  # the epoch closed the interval
         while jr < n_rec and rec_idx[jr] == k + 1:
             jf = record(jr, jf, nav, P, est, rec)
+            if smooth and epoch[jr] and not updated:
+                node_prior(nodes, jn, t_end, -1, nav, est, P, Phi_acc)
+                node_post(nodes, jn, nav, est, P, H0)
+                jn += 1
             jr += 1
-    return STATUS_OK, n_samples, jg, REASON_NONE, -1, 0.0
+    return STATUS_OK, n_samples, jg, REASON_NONE, -1, 0.0, jn
 
 
 def _message(reason: int, state: int, value: float, t: float) -> str:
@@ -381,6 +475,9 @@ class Solution:
     ``"diverged"`` and ``message`` says which divergence test tripped and when (as scipy's
     ``OdeResult`` does; empty when ok); ``diverged`` is ``status == "diverged"``, and
     ``n_records`` tells how many records are valid then (the first ``n_records``).
+    ``nodes`` is what a smoother needs (:class:`insim.navigation.nodes.Nodes`; ``None``
+    unless :func:`run` was asked to keep it), and ``pass_name`` says which pass this is,
+    ``"forward"`` or ``"smoothed"`` (:func:`insim.navigation.smoother.smooth`).
     """
 
     model: FilterModel
@@ -402,6 +499,8 @@ class Solution:
     n_records: int
     status: str = "ok"
     message: str = ""
+    nodes: Nodes | None = None
+    pass_name: str = "forward"
 
     @property
     def C_bn(self):
@@ -435,7 +534,7 @@ RECORD_HZ = 10.0
 
 
 def run(model: FilterModel, measurements: Measurements, rate_hz: float = RECORD_HZ,
-        record_index=None, epoch=None, cov_every: int = 25) -> Solution:
+        record_index=None, epoch=None, cov_every: int = 25, smoother: bool = False) -> Solution:
     """Run the filter over one run's measurements.
 
     Parameters
@@ -451,6 +550,8 @@ def run(model: FilterModel, measurements: Measurements, rate_hz: float = RECORD_
         ``record_index``: all of them.
     cov_every : covariance propagation every this many IMU samples (and at each update and
         each record).
+    smoother : keep what the smoother needs (:attr:`Solution.nodes`), at every update and
+        epoch record; for :func:`insim.navigation.smoother.smooth`.
     """
     if cov_every < 1:
         raise ValueError("`cov_every` must be a positive integer")
@@ -478,9 +579,13 @@ def run(model: FilterModel, measurements: Measurements, rate_hz: float = RECORD_
     gout = (np.full((g, 3), np.nan), np.full((g, 3, 3), np.nan), np.full((g, 3), np.nan))
     gnss = (gnss_time, np.ascontiguousarray(m_.gnss.lla, float),
             np.ascontiguousarray(m_.gnss.sd_ned, float))
-    status, k_done, jg, reason, state, value = _kernel(
+    nodes = Nodes.empty(node_count(time, gnss_time, record_index, epoch) if smoother else 0,
+                        ns)
+    status, k_done, jg, reason, state, value, jn = _kernel(
         np.asarray(m_.nav0, float), np.asarray(m_.lever_arm_b, float), (time, dtheta, dv), gnss,
-        (off, qid, pid, tau), qc, P0, int(cov_every), rec, gout)
+        (off, qid, pid, tau), qc, P0, int(cov_every), rec, gout, nodes.as_tuple())
+    if smoother and status != STATUS_DIVERGED and jn != len(nodes):
+        raise RuntimeError(f"the run made {jn} smoother nodes, {len(nodes)} were counted")
     diverged = status == STATUS_DIVERGED
     n_valid = int(np.sum(record_index <= k_done)) if diverged else m
     message = _message(reason, state, value, float(gnss_time[jg])) if diverged else ""
@@ -488,7 +593,7 @@ def run(model: FilterModel, measurements: Measurements, rate_hz: float = RECORD_
     return Solution(model, time[record_index], record_index, epoch, out_nav[:, NAV_LLA],
                     out_nav[:, NAV_VEL], out_nav[:, NAV_QUAT], out_Patt, out_var, out_P, out_est,
                     gnss_time, *gout, diverged, n_valid, "diverged" if diverged else "ok",
-                    message)
+                    message, nodes.head(min(jn, len(nodes))) if smoother else None)
 
 
 @njit(cache=True, error_model="numpy")

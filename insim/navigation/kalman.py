@@ -7,10 +7,16 @@ All functions are numba-compiled and work in place on float64 arrays.
   diag(q) A^T) / 2 * T`` (Q_c diagonal; second-order Van Loan/trapezoid expansion).
 * :func:`joseph_update`: ``K = P H^T S^-1``, ``dx = K z``,
   ``P <- (I - K H) P (I - K H)^T + K R K^T`` (Bar-Shalom et al. 2001, eq. 5.2.3-18).
+* :func:`chain`: ``Phi_acc <- Phi Phi_acc`` (the transition between two smoother nodes).
+* :func:`rts_step`: one backward step of the Rauch-Tung-Striebel smoother, ``A = P_k|k
+  Phi^T P_k+1|k^-1``, ``d_k = A d_k+1``, ``P_k|N = P_k|k + A (P_k+1|N - P_k+1|k) A^T``
+  (Rauch, Tung & Striebel 1965; Bar-Shalom et al. 2001, sec. 8.6).
 
 Compiled with ``error_model="numpy"`` (division by zero gives inf/nan instead of raising), as
 are the filter's other kernels (:mod:`insim.navigation.ekf`).
 """
+
+import math
 
 import numpy as np
 from numba import njit
@@ -87,3 +93,54 @@ def joseph_update(P, H, R, z):
         for j in range(n):
             P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
     return dx, S
+
+
+@njit(cache=True, error_model="numpy")
+def chain(Phi, Phi_acc, work):
+    """``Phi_acc <- Phi @ Phi_acc`` in place (``work`` (n, n)); sparse in ``Phi``."""
+    _sparse_matmul(Phi, Phi_acc, work)
+    Phi_acc[:, :] = work
+
+
+@njit(cache=True, error_model="numpy")
+def rts_step(P_post, P_prior_next, Phi_next, Ps_next, d_next, Ps):
+    """One backward step of the Rauch-Tung-Striebel smoother; returns ``(d, A)``.
+
+    With ``P_post = P_k|k``, ``P_prior_next = P_k+1|k = Phi P_k|k Phi^T + Q``,
+    ``Phi_next = Phi`` (the transition from k to k + 1), the smoothed covariance
+    ``Ps_next = P_k+1|N`` and the smoothed correction ``d_next = x_k+1|N - x_k+1|k``::
+
+        A = P_k|k Phi^T P_k+1|k^-1,   d = A d_next,   Ps = P_k|k + A (P_k+1|N - P_k+1|k) A^T
+
+    so that ``x_k|N = x_k|k + d`` (Bar-Shalom et al. 2001, eqs. 8.6.2-3 to 8.6.2-7; Rauch,
+    Tung & Striebel, *AIAA J.* 3 (1965) 1445-1450). ``Ps`` (n, n) is written.
+
+    The gain comes from a solve with ``P_k+1|k`` scaled to unit diagonal (the states of an
+    error-state filter span 15 orders of magnitude in variance; unscaled, the solve loses
+    the small ones). A state of zero variance (known exactly: its row and column of
+    ``P_k+1|k`` are zero, and so is its row of ``Phi P_k|k``) gets a zero gain column.
+    """
+    n = P_post.shape[0]
+    B = Phi_next @ P_post                       # (P_k|k Phi^T)^T
+    D = np.empty(n)
+    for i in range(n):
+        p = P_prior_next[i, i]
+        D[i] = 1.0 / math.sqrt(p) if p > 0.0 else 1.0
+    M = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = D[i] * P_prior_next[i, j] * D[j]
+            B[i, j] *= D[i]
+        if P_prior_next[i, i] <= 0.0:
+            M[i, i] = 1.0
+    At = np.linalg.solve(M, B)                  # A^T = P_k+1|k^-1 Phi P_k|k, scaled
+    for i in range(n):
+        for j in range(n):
+            At[i, j] *= D[i]
+    A = np.ascontiguousarray(At.T)
+    d = A @ d_next
+    Pn = P_post + A @ (Ps_next - P_prior_next) @ At
+    for i in range(n):
+        for j in range(n):
+            Ps[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
+    return d, A

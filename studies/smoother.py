@@ -1,0 +1,254 @@
+"""Claim 3 of the paper tested: does smoothing halve the heading error?
+
+Sun et al. (2008, ISPRS Archives XXXVII-B5) end by expecting that smoothing or backward
+filtering would roughly halve the heading error, and never test it. This study runs the
+default experiment (or any insim override) with the RTS smoother of the closed-loop filter
+(``smoother=true``, :mod:`insim.navigation.smoother`) and compares each model's smoothed pass
+with its forward pass on the same runs.
+
+    python studies/smoother.py                          # 20 seeds x 1 h, m6, m12, m15
+    python studies/smoother.py seeds=50 imu=navigation  # any insim override
+
+Writes into its run directory (``outputs/smoother/<time>`` unless ``hydra.run.dir=...``)
+everything ``insim smoother=true`` writes (runs.csv and nees.csv with a ``pass`` column,
+compare.csv with smoothed against forward per model, solutions/ of both passes, figures/ and
+figures/smoothed/, ``figures/passes_<model>``), plus
+
+* ``claim3.csv`` / ``claim3.md``: per model and quantity (position, velocity, roll/pitch,
+  heading RMS after ``metrics.skip_s``), the forward and smoothed means over the runs with
+  95 % BCa intervals, and the ratio smoothed / forward: the geometric mean of the per-run
+  ratios with its 95 % t interval on the logarithms, the paired t-test of "no gain"
+  (ratio 1) and of "halves" (ratio 1/2), and the verdict; then the heading before and after
+  the first turn (where heading becomes observable), the same way.
+* ``figures/claim3_ratio``: the ratios with their intervals, with 1, 1/sqrt(2) (two equal
+  independent estimates) and 1/2 (the paper's expectation) marked;
+* ``figures/claim3_over_time``: the heading and position errors, RMS over the runs at each
+  epoch, with the RMS filter sigma, forward and smoothed overlaid per model.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from insim.base import earth, units
+from insim.experiments import cli, montecarlo, plots, report
+
+QUANTITIES = [("position", "m", 1.0), ("velocity", "m/s", 1.0), ("roll/pitch", "deg", 1.0),
+              ("heading", "deg", 1.0)]
+"""Quantities of the claim-3 table (name, unit, scale of the runs.csv value)."""
+HEADING, POSITION = 8, slice(0, 3)
+"""Columns of a stored ``epoch_err``/``epoch_sd`` (see montecarlo._series)."""
+
+
+def per_run(runs: pd.DataFrame, quantity: str) -> pd.Series:
+    """A runs.csv quantity per run: RMS of position, velocity, heading; roll/pitch is the RMS
+    of the two, ``sqrt((roll^2 + pitch^2) / 2)``."""
+    if quantity == "roll/pitch":
+        return np.sqrt((runs["roll_rms_deg"] ** 2 + runs["pitch_rms_deg"] ** 2) / 2)
+    col = {"position": "pos_rms_m", "velocity": "vel_rms_mps", "heading": "heading_rms_deg"}
+    return runs[col[quantity]]
+
+
+def ratio_row(fw: np.ndarray, sm: np.ndarray) -> dict:
+    """Forward and smoothed means (95 % BCa), the ratio smoothed / forward as the geometric
+    mean of paired ratios with a 95 % t interval on the logs, p of "ratio 1" and of "ratio
+    1/2" (paired t-tests on the logs), and the verdict on "halves"."""
+    ok = np.isfinite(fw) & np.isfinite(sm) & (fw > 0) & (sm > 0)
+    fw, sm = fw[ok], sm[ok]
+    lr = np.log(sm / fw)
+    n = len(lr)
+    m = float(np.mean(lr))
+    h = float(stats.t.ppf(0.975, n - 1) * np.std(lr, ddof=1) / np.sqrt(n)) if n > 1 else np.nan
+    p1 = float(stats.ttest_1samp(lr, 0.0).pvalue) if n > 1 else np.nan
+    p_half = float(stats.ttest_1samp(lr, np.log(0.5)).pvalue) if n > 1 else np.nan
+    lo, hi = np.exp(m - h), np.exp(m + h)
+    if not np.isfinite(lo):
+        verdict = "one run: no test"
+    elif hi < 0.5:
+        verdict = "more than halved"
+    elif lo > 0.5:
+        verdict = "not halved" if hi < 1 else "no gain shown"
+    elif hi >= 1:
+        verdict = "undecided (the interval holds 1/2 and 1)"
+    else:
+        verdict = "halved (1/2 inside the interval)"
+    fw_lo, fw_hi = montecarlo.bootstrap_ci(fw) if n > 1 else (np.nan, np.nan)
+    sm_lo, sm_hi = montecarlo.bootstrap_ci(sm) if n > 1 else (np.nan, np.nan)
+    return {"n_runs": n, "forward": float(np.mean(fw)), "forward_lo": fw_lo, "forward_hi": fw_hi,
+            "smoothed": float(np.mean(sm)), "smoothed_lo": sm_lo, "smoothed_hi": sm_hi,
+            "ratio": float(np.exp(m)), "ratio_lo": lo, "ratio_hi": hi, "p_no_gain": p1,
+            "p_halved": p_half, "verdict": verdict}
+
+
+def first_turn_s(track_t: np.ndarray, track_lla: np.ndarray, rate_deg_s: float = 1.0) -> float:
+    """Time (s from the start) at which the flown course first turns faster than
+    ``rate_deg_s`` (the track's 1 Hz positions; NaN if it never does)."""
+    ned = earth.lla_difference_ned(track_lla, track_lla[0])
+    course = np.unwrap(np.arctan2(np.diff(ned[:, 1]), np.diff(ned[:, 0])))
+    rate = np.abs(np.diff(course)) / np.diff(track_t[1:])
+    fast = np.flatnonzero(rate > np.radians(rate_deg_s))
+    return float(track_t[fast[0] + 1]) if len(fast) else np.nan
+
+
+def window_rms(series: dict, column, start: float, end: float) -> float:
+    """RMS of a stored epoch-row error column over ``[start, end)`` s (norm over columns)."""
+    t = series["t_s"]
+    e = np.asarray(series["epoch_err"][:, column], float)
+    e = np.linalg.norm(e, axis=1) if e.ndim == 2 else e
+    w = (t >= start) & (t < end) & np.isfinite(e)
+    return float(np.sqrt(np.mean(e[w] ** 2))) if w.any() else np.nan
+
+
+def claim3_table(spec, tables: dict) -> tuple[pd.DataFrame, float]:
+    """The claim-3 rows (see the module docstring) and the first turn's time."""
+    runs = tables["runs"]
+    ok = runs[montecarlo.run_status(runs) != "diverged"]
+    rows = []
+    for model in spec.models:
+        both = ok[ok.model == model].pivot_table(index="seed", columns="pass", aggfunc="first",
+                                                 values=["pos_rms_m", "vel_rms_mps",
+                                                         "roll_rms_deg", "pitch_rms_deg",
+                                                         "heading_rms_deg"])
+        for q, unit, _ in QUANTITIES:
+            fw = per_run(both.xs("forward", axis=1, level=1), q).to_numpy(float)
+            sm = per_run(both.xs("smoothed", axis=1, level=1), q).to_numpy(float)
+            rows.append({"model": model, "quantity": q, "window": f"after {spec.skip_s:g} s",
+                         "unit": unit, **ratio_row(fw, sm)})
+    track = plots.stored_track(tables["results"])
+    t_turn = first_turn_s(*track) if track is not None else np.nan
+    if np.isfinite(t_turn):
+        for model in spec.models:
+            for name, (a, b) in (("before the first turn", (0.0, t_turn)),
+                                 ("after the first turn", (t_turn, np.inf))):
+                fw, sm = [], []
+                for r in range(spec.seeds):
+                    f, s = tables["results"][(model, r)], tables["smoothed"][(model, r)]
+                    if f["row"]["diverged"]:
+                        continue
+                    fw.append(window_rms(f["series"], HEADING, a, b))
+                    sm.append(window_rms(s["series"], HEADING, a, b))
+                rows.append({"model": model, "quantity": "heading", "window": name, "unit": "deg",
+                             **ratio_row(np.degrees(fw), np.degrees(sm))})
+    return pd.DataFrame(rows), t_turn
+
+
+def _fmt(v, lo, hi) -> str:
+    return f"{v:.3g} [{lo:.3g}, {hi:.3g}]"
+
+
+def claim3_markdown(table: pd.DataFrame, spec, t_turn: float) -> str:
+    show = pd.DataFrame({
+        "model": table.model, "quantity": table.quantity, "window": table.window,
+        "unit": table.unit,
+        "forward": [_fmt(r.forward, r.forward_lo, r.forward_hi) for r in table.itertuples()],
+        "smoothed": [_fmt(r.smoothed, r.smoothed_lo, r.smoothed_hi) for r in table.itertuples()],
+        "smoothed / forward": [_fmt(r.ratio, r.ratio_lo, r.ratio_hi) for r in table.itertuples()],
+        "p (no gain)": [f"{p:.2g}" for p in table.p_no_gain],
+        "p (halved)": [f"{p:.2g}" for p in table.p_halved], "verdict": table.verdict})
+    head = table[(table.quantity == "heading") & ~table.window.str.contains("turn")]
+    verdicts = "; ".join(f"{r.model}: {r.ratio:.2f} [{r.ratio_lo:.2f}, {r.ratio_hi:.2f}], "
+                         f"{r.verdict}" for r in head.itertuples())
+    return "\n".join([
+        f"# Claim 3: smoothed against forward, {spec.seeds} runs\n",
+        "Means over runs [95 % BCa interval]; ratio = geometric mean of the per-run ratios "
+        "smoothed / forward [95 % t interval on the logs]; p: paired t-tests on the logs of "
+        "ratio 1 (no gain) and ratio 1/2 (halved). Two equal, independent estimates combined "
+        "would give 1/sqrt(2) = 0.71 in sigma.\n",
+        f"Heading RMS after {spec.skip_s:g} s, smoothed / forward: {verdicts}.\n",
+        f"The first turn is at {t_turn:.0f} s: before it the heading is weakly observable "
+        "forward (it is only seen through the accelerations of the turn), and the smoother "
+        "carries the turn's information back.\n" if np.isfinite(t_turn) else "",
+        report.markdown(show)])
+
+
+def ratio_figure(table: pd.DataFrame, models) -> plots.Figure:
+    """The ratios smoothed / forward with their 95 % intervals, per quantity and model."""
+    t = table[~table.window.str.contains("turn")]
+    quantities = list(dict.fromkeys(t.quantity))
+    fig, ax = plots.figure_grid(1, 1, height=3.2, width=6.5)
+    a = ax[0, 0]
+    width = 0.8 / max(len(models), 1)
+    for j, m in enumerate(models):
+        g = t[t.model == m].set_index("quantity").loc[quantities]
+        x = np.arange(len(quantities)) + (j - (len(models) - 1) / 2) * width
+        a.errorbar(x, g.ratio, yerr=[g.ratio - g.ratio_lo, g.ratio_hi - g.ratio], fmt="o",
+                   color=plots.MODEL_COLORS[j % len(plots.MODEL_COLORS)], label=m, capsize=3)
+    for y, name, ls in ((1.0, "no gain", "-"), (2 ** -0.5, "1/sqrt(2)", "--"),
+                        (0.5, "1/2 (paper)", ":")):
+        a.axhline(y, color="k", lw=0.7, ls=ls, label=name)
+    a.set_xticks(range(len(quantities)), quantities)
+    a.set_ylabel("RMS error, smoothed / forward")
+    a.set_ylim(0, 1.1)
+    a.set_title("Claim 3: smoothed against forward (95 % intervals)")
+    a.legend(fontsize=7, ncol=3)
+    return fig
+
+
+def over_time_figure(spec, tables: dict, t_turn: float) -> plots.Figure:
+    """Heading and position errors, RMS over the runs at each epoch record, with the RMS of
+    the filter sigmas (dashed), forward (model colour) and smoothed (darker), per model."""
+    fig, ax = plots.figure_grid(2, len(spec.models), height=2.4, width=3.2 * len(spec.models))
+    for j, m in enumerate(spec.models):
+        c = plots.MODEL_COLORS[j % len(plots.MODEL_COLORS)]
+        for k, (col, scale, unit) in enumerate(((HEADING, 1 / units.DEG, "heading [deg]"),
+                                                (POSITION, 1.0, "position [m]"))):
+            a = ax[k, j]
+            for pass_, by, colour in (("forward", tables["results"], c),
+                                      ("smoothed", tables["smoothed"], "k")):
+                series = [by[(m, r)]["series"] for r in range(spec.seeds)
+                          if not by[(m, r)]["row"]["diverged"]]
+                t = series[0]["t_s"]
+                e = np.array([np.asarray(s["epoch_err"][:, col], float) for s in series])
+                sd = np.array([np.asarray(s["epoch_sd"][:, col], float) for s in series])
+                if e.ndim == 3:
+                    e, sd = np.linalg.norm(e, axis=2), np.linalg.norm(sd, axis=2)
+                a.semilogy(t, np.sqrt(np.nanmean(e**2, axis=0)) * scale, lw=0.7, color=colour,
+                           label=f"{report.label(m, pass_)} RMS error")
+                a.semilogy(t, np.sqrt(np.nanmean(sd**2, axis=0)) * scale, lw=0.7, ls="--",
+                           color=colour, label="RMS sigma")
+            if np.isfinite(t_turn):
+                a.axvline(t_turn, color="0.5", lw=0.7, ls=":")
+            gaps = series[0].get("gaps")
+            if gaps is not None and len(gaps):
+                plots.shade_gaps(a, gaps, label=False)
+            a.set_ylabel(unit)
+            if k == 0:
+                a.set_title(m)
+                a.legend(fontsize=6)
+        ax[-1, j].set_xlabel("time [s] (dotted: first turn)")
+    fig.suptitle(f"Errors over {spec.seeds} runs, forward against smoothed")
+    return fig
+
+
+def task(spec, cfg, out_dir: Path) -> None:
+    spec.smoother = True  # main() sets smoother=true; a direct call gets it too
+    spec.figure_runs = max(spec.figure_runs, 1)
+    tables = montecarlo.run_study(spec, out_dir)
+    table, t_turn = claim3_table(spec, tables)
+    montecarlo.write_csv(table, out_dir / "claim3.csv")
+    (out_dir / "claim3.md").write_text(claim3_markdown(table, spec, t_turn))
+    if spec.figures:
+        plots.study_figures(spec, tables, out_dir / "figures")
+        plots.save(ratio_figure(table, list(spec.models)), out_dir / "figures" / "claim3_ratio")
+        plots.save(over_time_figure(spec, tables, t_turn), out_dir / "figures" / "claim3_over_time")
+    print(report.console_summary(spec, tables, out_dir))
+    print()
+    print(claim3_markdown(table, spec, t_turn))
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not any(a.startswith("hydra.run.dir=") for a in argv):
+        argv.append("hydra.run.dir=outputs/smoother/${now:%Y-%m-%d_%H-%M-%S}")
+    if not any(a.startswith("smoother=") for a in argv):
+        argv.append("smoother=true")
+    cli.launch(task, argv, prog="smoother")
+
+
+if __name__ == "__main__":
+    main()
