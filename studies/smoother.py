@@ -33,7 +33,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from insim.base import earth, units
 from insim.experiments import cli, montecarlo, plots, report
@@ -52,37 +51,6 @@ def per_run(runs: pd.DataFrame, quantity: str) -> pd.Series:
         return np.sqrt((runs["roll_rms_deg"] ** 2 + runs["pitch_rms_deg"] ** 2) / 2)
     col = {"position": "pos_rms_m", "velocity": "vel_rms_mps", "heading": "heading_rms_deg"}
     return runs[col[quantity]]
-
-
-def ratio_row(fw: np.ndarray, sm: np.ndarray) -> dict:
-    """Forward and smoothed means (95 % BCa), the ratio smoothed / forward as the geometric
-    mean of paired ratios with a 95 % t interval on the logs, p of "ratio 1" and of "ratio
-    1/2" (paired t-tests on the logs), and the verdict on "halves"."""
-    ok = np.isfinite(fw) & np.isfinite(sm) & (fw > 0) & (sm > 0)
-    fw, sm = fw[ok], sm[ok]
-    lr = np.log(sm / fw)
-    n = len(lr)
-    m = float(np.mean(lr))
-    h = float(stats.t.ppf(0.975, n - 1) * np.std(lr, ddof=1) / np.sqrt(n)) if n > 1 else np.nan
-    p1 = float(stats.ttest_1samp(lr, 0.0).pvalue) if n > 1 else np.nan
-    p_half = float(stats.ttest_1samp(lr, np.log(0.5)).pvalue) if n > 1 else np.nan
-    lo, hi = np.exp(m - h), np.exp(m + h)
-    if not np.isfinite(lo):
-        verdict = "one run: no test"
-    elif hi < 0.5:
-        verdict = "more than halved"
-    elif lo > 0.5:
-        verdict = "not halved" if hi < 1 else "no gain shown"
-    elif hi >= 1:
-        verdict = "undecided (the interval holds 1/2 and 1)"
-    else:
-        verdict = "halved (1/2 inside the interval)"
-    fw_lo, fw_hi = montecarlo.bootstrap_ci(fw) if n > 1 else (np.nan, np.nan)
-    sm_lo, sm_hi = montecarlo.bootstrap_ci(sm) if n > 1 else (np.nan, np.nan)
-    return {"n_runs": n, "forward": float(np.mean(fw)), "forward_lo": fw_lo, "forward_hi": fw_hi,
-            "smoothed": float(np.mean(sm)), "smoothed_lo": sm_lo, "smoothed_hi": sm_hi,
-            "ratio": float(np.exp(m)), "ratio_lo": lo, "ratio_hi": hi, "p_no_gain": p1,
-            "p_halved": p_half, "verdict": verdict}
 
 
 def first_turn_s(track_t: np.ndarray, track_lla: np.ndarray, rate_deg_s: float = 1.0) -> float:
@@ -118,7 +86,7 @@ def claim3_table(spec, tables: dict) -> tuple[pd.DataFrame, float]:
             fw = per_run(both.xs("forward", axis=1, level=1), q).to_numpy(float)
             sm = per_run(both.xs("smoothed", axis=1, level=1), q).to_numpy(float)
             rows.append({"model": model, "quantity": q, "window": f"after {spec.skip_s:g} s",
-                         "unit": unit, **ratio_row(fw, sm)})
+                         "unit": unit, **montecarlo.paired_ratio(fw, sm)})
     track = plots.stored_track(tables["results"])
     t_turn = first_turn_s(*track) if track is not None else np.nan
     if np.isfinite(t_turn):
@@ -133,7 +101,7 @@ def claim3_table(spec, tables: dict) -> tuple[pd.DataFrame, float]:
                     fw.append(window_rms(f["series"], HEADING, a, b))
                     sm.append(window_rms(s["series"], HEADING, a, b))
                 rows.append({"model": model, "quantity": "heading", "window": name, "unit": "deg",
-                             **ratio_row(np.degrees(fw), np.degrees(sm))})
+                             **montecarlo.paired_ratio(np.degrees(fw), np.degrees(sm))})
     return pd.DataFrame(rows), t_turn
 
 

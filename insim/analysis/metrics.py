@@ -315,16 +315,22 @@ def outage_table(t_rel: np.ndarray, err: Errors, gaps: np.ndarray, tol: float) -
     """One row per GNSS gap (times from the start, s): its ``start_s``, ``end_s``,
     ``duration_s``, the worst 3-D position error ``pos_max_m`` inside it and, at its last
     record before GNSS returns, ``pos_end_m``, ``vel_end_mps`` and ``heading_end_deg``
-    (absolute). A gap with no valid record inside gets NaN errors."""
+    (absolute); then the worst inside it of the 3-D velocity error ``vel_max_mps``, of roll
+    and pitch ``level_max_deg`` and of heading ``heading_max_deg`` (the worst error of a
+    smoothed pass is inside a gap, not at its end). A gap with no valid record inside gets
+    NaN errors."""
     which = _in_gaps(t_rel, gaps, tol)
     pos3 = np.linalg.norm(err.nav[:, POS], axis=1)
     vel3 = np.linalg.norm(err.nav[:, VEL], axis=1)
+    level = np.abs(err.rph[:, :HEADING]).max(axis=1) * RAD2DEG
+    heading = np.abs(err.rph[:, HEADING]) * RAD2DEG
     rows = []
     for i, (a, b) in enumerate(gaps):
         inside = np.flatnonzero((which == i) & err.valid)
         row = {"start_s": float(a), "end_s": float(b), "duration_s": float(b - a),
                "pos_max_m": _max(pos3[inside]), "pos_end_m": np.nan, "vel_end_mps": np.nan,
-               "heading_end_deg": np.nan}
+               "heading_end_deg": np.nan, "vel_max_mps": _max(vel3[inside]),
+               "level_max_deg": _max(level[inside]), "heading_max_deg": _max(heading[inside])}
         if inside.size:
             j = inside[-1]
             row.update(pos_end_m=float(pos3[j]), vel_end_mps=float(vel3[j]),

@@ -91,7 +91,7 @@ OUTAGE_COLUMNS = ["gnss_epochs", "outage_s", "aided_pos_rms_m", "outage_pos_rms_
                   "outage_heading_max_deg"]
 """GNSS coverage and outage columns of ``runs.csv`` (:func:`insim.analysis.metrics.run_metrics`)."""
 GAP_COLUMNS = ["start_s", "end_s", "duration_s", "pos_max_m", "pos_end_m", "vel_end_mps",
-               "heading_end_deg"]
+               "heading_end_deg", "vel_max_mps", "level_max_deg", "heading_max_deg"]
 """Columns of a stored run's ``outages`` series and of ``outages.csv`` (one row per gap,
 :func:`insim.analysis.metrics.outage_table`)."""
 STATUS_COLUMNS = ["status", "reason"]
@@ -129,7 +129,7 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
     NED m/s, roll, pitch, heading rad; NaN without truth) and ``epoch_sd`` (e, 9) the filter
     sds of the same quantities, both float32 (for studies across runs: 130 kB each per flight
     hour); at the GNSS epochs ``gnss_t_s`` (g,) and ``nis`` (g,) NIS / 3; the GNSS
-    gaps ``gaps`` (k, 2) s from the start and one row per gap ``outages`` (k, 7), columns
+    gaps ``gaps`` (k, 2) s from the start and one row per gap ``outages`` (k, 10), columns
     :data:`GAP_COLUMNS`. With ``track``: the flown ground track for the flight figure,
     ``track_t_s`` (k,) s and ``track_lla`` (k, 3) rad/rad/m at about 1 Hz
     (:func:`insim.analysis.metrics.flown_track`). With ``full`` (the figure runs), at every
@@ -576,6 +576,42 @@ def bootstrap_ci(x: np.ndarray, level: float = 0.95, resamples: int = BOOTSTRAP_
     q = stats.norm.cdf(z0 + (z0 + z) / (1 - acc * (z0 + z)))
     lo, hi = np.quantile(means, q)
     return float(lo), float(hi)
+
+
+def paired_ratio(fw: np.ndarray, sm: np.ndarray) -> dict:
+    """Paired runs of a positive metric, ``fw`` before and ``sm`` after (forward and smoothed
+    passes): their means with 95 % BCa intervals (``forward``, ``smoothed``, ``_lo``/``_hi``),
+    the ratio ``sm / fw`` as the geometric mean of the per-run ratios with a 95 % Student-t
+    interval on their logarithms (``ratio``, ``ratio_lo``, ``ratio_hi``; a ratio of positive,
+    right-skewed errors is close to log-normal, and the interval stays positive), the paired
+    t-tests on the logs of "ratio 1" (``p_no_gain``) and of "ratio 1/2" (``p_halved``), and
+    a ``verdict`` on "halves" (claim 3 of Sun et al. 2008). Pairs with a non-finite or
+    non-positive value are left out."""
+    ok = np.isfinite(fw) & np.isfinite(sm) & (fw > 0) & (sm > 0)
+    fw, sm = fw[ok], sm[ok]
+    lr = np.log(sm / fw)
+    n = len(lr)
+    m = float(np.mean(lr))
+    h = float(stats.t.ppf(0.975, n - 1) * np.std(lr, ddof=1) / np.sqrt(n)) if n > 1 else np.nan
+    p1 = float(stats.ttest_1samp(lr, 0.0).pvalue) if n > 1 else np.nan
+    p_half = float(stats.ttest_1samp(lr, np.log(0.5)).pvalue) if n > 1 else np.nan
+    lo, hi = np.exp(m - h), np.exp(m + h)
+    if not np.isfinite(lo):
+        verdict = "one run: no test"
+    elif hi < 0.5:
+        verdict = "more than halved"
+    elif lo > 0.5:
+        verdict = "not halved" if hi < 1 else "no gain shown"
+    elif hi >= 1:
+        verdict = "undecided (the interval holds 1/2 and 1)"
+    else:
+        verdict = "halved (1/2 inside the interval)"
+    fw_lo, fw_hi = bootstrap_ci(fw) if n > 1 else (np.nan, np.nan)
+    sm_lo, sm_hi = bootstrap_ci(sm) if n > 1 else (np.nan, np.nan)
+    return {"n_runs": n, "forward": float(np.mean(fw)), "forward_lo": fw_lo, "forward_hi": fw_hi,
+            "smoothed": float(np.mean(sm)), "smoothed_lo": sm_lo, "smoothed_hi": sm_hi,
+            "ratio": float(np.exp(m)), "ratio_lo": lo, "ratio_hi": hi, "p_no_gain": p1,
+            "p_halved": p_half, "verdict": verdict}
 
 
 def _student_t(x: np.ndarray) -> tuple[float, float]:

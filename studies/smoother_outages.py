@@ -1,0 +1,207 @@
+"""GNSS outages bridged by the smoother: error against outage length, in a strip and in a turn.
+
+Outages are where smoothing matters most: forward, the error grows from the last fix to the
+end of the gap; smoothed, the fixes on both sides hold it, and it peaks inside the gap. This
+study places outages of 10, 30, 60 and 120 s (``lengths=...``) centred on straight strips
+and on turns of the default flight (one outage per strip or turn, at least 60 s of GNSS
+between them, all after ``metrics.skip_s``; the default flight's strips last 88 s and its
+teardrop turns 107 s, so the longest outages run into the neighbouring phase), runs every
+model with the
+smoother (``smoother=true``) and reads each outage's errors from ``outages.csv``.
+
+    python studies/smoother_outages.py                        # 20 seeds x 1 h
+    python studies/smoother_outages.py seeds=5 lengths=10,60  # study keys, then insim overrides
+
+Writes into its run directory (``outputs/smoother_outages/<time>``) everything ``insim
+smoother=true`` writes, plus ``outage_study.csv`` / ``.md``: per model, pass, placement and
+length, the mean over runs [95 % BCa interval] of the worst position, velocity, roll/pitch
+and heading errors inside the outage, and the paired ratio smoothed / forward of the worst
+position error (geometric mean, 95 % t interval on the logs, paired t-test p); and
+``figures/outage_length``: worst position error against outage length, forward and
+smoothed, strip and turn.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from insim.experiments import cli, montecarlo, plots, report
+from insim.simulation import scenario
+
+LENGTHS_S = (10.0, 30.0, 60.0, 120.0)
+SPACING_S = 60.0
+"""GNSS time kept between two outages (s): the filter reconverges in between."""
+TURN_ROLL_DEG = 5.0
+"""A record banked more than this is in a turn (strips are flown wings level)."""
+ERRORS = [("pos_max_m", "worst position error", "m"), ("vel_max_mps", "worst velocity error", "m/s"),
+          ("level_max_deg", "worst roll/pitch error", "deg"),
+          ("heading_max_deg", "worst heading error", "deg")]
+
+
+def phases(spec) -> list[tuple[str, float, float]]:
+    """``(kind, start_s, end_s)`` of the flight's straight spans and turns, from the truth of
+    run 0 (``|roll| > TURN_ROLL_DEG`` is a turn); times from the start."""
+    sc = scenario.build(spec.scenario, spec.seed, 0, rate_hz=1.0)
+    truth = sc.reference.truth
+    t = truth.time - truth.time[0]
+    roll = np.degrees(truth.rph[:, 0])
+    turn = np.abs(roll) > TURN_ROLL_DEG
+    edges = np.flatnonzero(np.diff(turn.astype(np.int8))) + 1
+    starts, ends = np.r_[0, edges], np.r_[edges, len(t) - 1]
+    out: list[tuple[str, float, float]] = []
+    for i, (a, b) in enumerate(zip(starts, ends, strict=True)):
+        kind = "turn" if turn[a] else "strip"
+        if kind == "strip" and 0 < i < len(starts) - 1 and t[b] - t[a] < 10.0:
+            kind = "turn"  # the roll reversal inside a teardrop turn
+        if out and out[-1][0] == kind:
+            out[-1] = (kind, out[-1][1], float(t[b]))
+        else:
+            out.append((kind, float(t[a]), float(t[b])))
+    return out
+
+
+def place_outages(spans, lengths, skip_s: float, spacing_s: float = SPACING_S) -> list[dict]:
+    """One outage of each length centred on a strip and one centred on a turn (an outage
+    longer than its strip or turn runs into the neighbouring ones), in flight order after
+    ``skip_s``, each at least ``spacing_s`` after the previous one. Raises ValueError naming
+    what does not fit."""
+    todo = [("strip", L) for L in lengths] + [("turn", L) for L in lengths]
+    placed, last_end = [], skip_s
+    for kind, a, b in spans:
+        if not todo:
+            break
+        wanted = [k for k, (place, L) in enumerate(todo) if place == kind]
+        if not wanted:
+            continue
+        place, L = todo[wanted[0]]
+        mid = 0.5 * (a + b)
+        start, end = mid - L / 2, mid + L / 2
+        if start >= last_end + spacing_s:
+            placed.append({"place": place, "length_s": L, "start_s": start, "end_s": end})
+            last_end = end
+            todo.pop(wanted[0])
+    if todo:
+        raise ValueError(f"the flight has no room for outages {todo}: fly longer "
+                         "(trajectory.duration_s) or ask for fewer lengths")
+    return placed
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    study_keys = {a.split("=", 1)[0]: a.split("=", 1)[1] for a in argv if a.startswith("lengths=")}
+    argv = [a for a in argv if not a.startswith("lengths=")]
+    lengths = tuple(float(x) for x in study_keys["lengths"].split(",")) if study_keys else LENGTHS_S
+    base = cli.compose_spec([a for a in argv if not a.startswith("hydra.")])
+    placed = place_outages(phases(base), lengths, base.skip_s)
+    windows = ",".join(f"[{p['start_s']:.1f},{p['end_s']:.1f}]" for p in placed)
+    if not any(a.startswith("hydra.run.dir=") for a in argv):
+        argv.append("hydra.run.dir=outputs/smoother_outages/${now:%Y-%m-%d_%H-%M-%S}")
+    argv += [f"gnss.outages=[{windows}]", "smoother=true"]
+
+    def task(spec, cfg, out_dir: Path) -> None:
+        spec.figure_runs = max(spec.figure_runs, 1)
+        tables = montecarlo.run_study(spec, out_dir)
+        table = summarise(tables["outages"], placed)
+        montecarlo.write_csv(table, out_dir / "outage_study.csv")
+        text = markdown(table, spec)
+        (out_dir / "outage_study.md").write_text(text)
+        if spec.figures:
+            plots.study_figures(spec, tables, out_dir / "figures")
+            plots.save(length_figure(table, list(spec.models)), out_dir / "figures" / "outage_length")
+        print(report.console_summary(spec, tables, out_dir))
+        print()
+        print(text)
+
+    cli.launch(task, argv, prog="smoother_outages")
+
+
+def summarise(outages: pd.DataFrame, placed: list[dict]) -> pd.DataFrame:
+    """Per model, pass, placement and length: the mean over runs [95 % BCa] of each error of
+    :data:`ERRORS`, and on the smoothed rows the paired ratio smoothed / forward of the worst
+    position error (:func:`insim.experiments.montecarlo.paired_ratio`)."""
+    mids = np.array([0.5 * (p["start_s"] + p["end_s"]) for p in placed])
+    gap_mid = 0.5 * (outages.start_s + outages.end_s).to_numpy(float)
+    nearest = np.abs(gap_mid[:, None] - mids[None, :]).argmin(axis=1) if len(mids) else []
+    # a gap runs from the last GNSS epoch before the outage to the first after it
+    match = np.abs(gap_mid - mids[nearest]) < 2.0
+    o = outages.assign(start_key=np.asarray(nearest))[match]
+    where = dict(enumerate(placed))
+    rows = []
+    for (model, key), g in o.groupby(["model", "start_key"], sort=False):
+        p = where[key]
+        fw = g[g["pass"] == "forward"].set_index("seed")
+        sm = g[g["pass"] == "smoothed"].set_index("seed")
+        seeds = fw.index.intersection(sm.index)
+        r = montecarlo.paired_ratio(fw.loc[seeds, "pos_max_m"].to_numpy(float),
+                      sm.loc[seeds, "pos_max_m"].to_numpy(float))
+        for pass_, d in (("forward", fw), ("smoothed", sm)):
+            row = {"model": model, "pass": pass_, "place": p["place"], "length_s": p["length_s"],
+                   "start_s": p["start_s"], "n_runs": len(d)}
+            for col, _, _ in ERRORS:
+                x = d[col].to_numpy(float)
+                x = x[np.isfinite(x)]
+                lo, hi = montecarlo.bootstrap_ci(x) if len(x) > 1 else (np.nan, np.nan)
+                row.update({col: float(np.mean(x)) if len(x) else np.nan, f"{col}_lo": lo,
+                            f"{col}_hi": hi})
+            if pass_ == "smoothed":
+                row.update(pos_ratio=r["ratio"], pos_ratio_lo=r["ratio_lo"],
+                           pos_ratio_hi=r["ratio_hi"], pos_ratio_p=r["p_no_gain"])
+            rows.append(row)
+    out = pd.DataFrame(rows)
+    order = {m: i for i, m in enumerate(dict.fromkeys(outages.model))}
+    out["_m"] = out.model.map(order)
+    return out.sort_values(["_m", "place", "length_s", "pass"]).drop(columns="_m").reset_index(
+        drop=True)
+
+
+def markdown(table: pd.DataFrame, spec) -> str:
+    cols = {"model": table.model, "pass": table["pass"], "place": table.place,
+            "outage [s]": table.length_s.map(lambda v: f"{v:g}")}
+    for col, name, unit in ERRORS:
+        cols[f"{name} [{unit}]"] = [f"{v:.3g} [{lo:.3g}, {hi:.3g}]" for v, lo, hi in
+                                    zip(table[col], table[f"{col}_lo"], table[f"{col}_hi"],
+                                        strict=True)]
+    cols["position smoothed / forward"] = [
+        "" if not np.isfinite(r) else f"{r:.2f} [{lo:.2f}, {hi:.2f}], p = {p:.1g}"
+        for r, lo, hi, p in zip(table.get("pos_ratio", np.nan), table.get("pos_ratio_lo", np.nan),
+                                table.get("pos_ratio_hi", np.nan), table.get("pos_ratio_p", np.nan),
+                                strict=True)]
+    return (f"# GNSS outages, forward against smoothed ({spec.seeds} runs)\n\n"
+            "Worst error inside each outage: mean over runs [95 % BCa interval]; the ratio is "
+            "the geometric mean of the paired per-run ratios [95 % t interval on the logs] "
+            "with the paired t-test p.\n\n" + report.markdown(pd.DataFrame(cols)))
+
+
+def length_figure(table: pd.DataFrame, models) -> plots.Figure:
+    """Worst position error in the outage against its length: forward (solid), smoothed
+    (dashed), strip (circles) and turn (squares), one colour per model, 95 % intervals."""
+    fig, ax = plots.figure_grid(1, 1, height=3.6, width=6.5)
+    a = ax[0, 0]
+    for j, m in enumerate(models):
+        c = plots.MODEL_COLORS[j % len(plots.MODEL_COLORS)]
+        for place, marker in (("strip", "o"), ("turn", "s")):
+            for pass_, ls in (("forward", "-"), ("smoothed", "--")):
+                g = table[(table.model == m) & (table.place == place) & (table["pass"] == pass_)]
+                g = g.sort_values("length_s")
+                a.errorbar(g.length_s * (1 + 0.03 * (j - 1)), g.pos_max_m,
+                           yerr=[g.pos_max_m - g.pos_max_m_lo, g.pos_max_m_hi - g.pos_max_m],
+                           color=c, ls=ls, marker=marker, ms=4, capsize=2, lw=0.9,
+                           label=f"{report.label(m, pass_)}, {place}")
+    a.set_xscale("log")
+    a.set_yscale("log")
+    lengths = sorted(set(table.length_s))
+    a.set_xticks(lengths, [f"{v:g}" for v in lengths])
+    a.minorticks_off()
+    a.set_xlabel("outage length [s]")
+    a.set_ylabel("worst position error in the outage [m]")
+    a.set_title("GNSS outages: forward against smoothed (95 % intervals)")
+    a.legend(fontsize=6, ncol=2)
+    return fig
+
+
+if __name__ == "__main__":
+    main()
