@@ -103,6 +103,42 @@ def chain(Phi, Phi_acc, work):
 
 
 @njit(cache=True, error_model="numpy")
+def cholesky_solve(M, B):
+    """``(X, ok)`` with ``M X = B`` for a symmetric positive-definite ``M`` (n, n) and ``B``
+    (n, m), by the Cholesky factor ``M = L L^T`` and two triangular solves (Golub & Van Loan,
+    *Matrix Computations*, 4th ed., alg. 4.2.1); ``ok`` is False (and ``X`` meaningless) if a
+    pivot is not positive. For the small matrices of a filter this is several times faster
+    than a general LU solve through LAPACK."""
+    n, m = B.shape
+    L = np.zeros((n, n))
+    X = B.copy()
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return X, False
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            s = M[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    for c in range(m):
+        for i in range(n):                      # L y = b
+            s = X[i, c]
+            for k in range(i):
+                s -= L[i, k] * X[k, c]
+            X[i, c] = s / L[i, i]
+        for i in range(n - 1, -1, -1):          # L^T x = y
+            s = X[i, c]
+            for k in range(i + 1, n):
+                s -= L[k, i] * X[k, c]
+            X[i, c] = s / L[i, i]
+    return X, True
+
+
+@njit(cache=True, error_model="numpy")
 def rts_step(P_post, P_prior_next, Phi_next, Ps_next, d_next, Ps):
     """One backward step of the Rauch-Tung-Striebel smoother; returns ``(d, A)``.
 
@@ -133,7 +169,9 @@ def rts_step(P_post, P_prior_next, Phi_next, Ps_next, d_next, Ps):
             B[i, j] *= D[i]
         if P_prior_next[i, i] <= 0.0:
             M[i, i] = 1.0
-    At = np.linalg.solve(M, B)                  # A^T = P_k+1|k^-1 Phi P_k|k, scaled
+    At, ok = cholesky_solve(M, B)               # A^T = P_k+1|k^-1 Phi P_k|k, scaled
+    if not ok:                                  # not positive definite to rounding: LU
+        At = np.ascontiguousarray(np.linalg.solve(M, B))
     for i in range(n):
         for j in range(n):
             At[i, j] *= D[i]
