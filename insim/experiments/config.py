@@ -27,6 +27,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from ..formats import logs
 from ..simulation.scenario import ScenarioSpec
+from ..simulation.trajectory import resolve_path
 from . import config_groups as groups
 from .config_groups import (
     MAX_SEEDS,
@@ -330,8 +331,8 @@ def _with_file_stamps(cfg: dict, replay) -> dict:
     """Add the size and mtime of the files a study reads (a replay's logs, a trajectory file),
     so a changed file changes the fingerprint instead of reusing stale results."""
     paths = [replay.imu, replay.gnss, replay.reference] if replay is not None else []
-    if cfg.get("trajectory", {}).get("kind") == "file":
-        paths.append(cfg["trajectory"].get("path"))
+    if cfg.get("trajectory", {}).get("kind") == "file" and cfg["trajectory"].get("path"):
+        paths.append(str(resolve_path(cfg["trajectory"]["path"])))
     paths = [p for p in paths if p]
     if not paths:
         return cfg
