@@ -76,3 +76,44 @@ def test_a_foreign_reference_is_refused(mems_export, tmp_path):
     line = r.stderr.strip()
     assert len(line.splitlines()) == 1 and line.startswith("insim: error: `data.reference`:")
     assert "does not belong to the log" in line and not (tmp_path / "out").exists()
+
+
+@pytest.fixture(scope="module")
+def sd_export(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sds")
+    r = insim("experiment=export", "trajectory.duration_s=120", "metrics.skip_s=0",
+              "init.pos_sd_m=2.5", "init.heading_sd_deg=0.3", "gnss.lever_arm_sd_m=0.05",
+              f"hydra.run.dir={d}")
+    assert r.returncode == 0, r.stderr
+    return d
+
+
+def test_the_initial_sds_and_the_time_convention_are_recorded(sd_export):
+    """The export writes the filter's initial-error sds, the lever arm's sd and the time of
+    the initial state (the start of the first IMU row's interval, one IMU interval before its
+    time_s); a replay takes the sds as its defaults (P0 as in the direct run), and given
+    ``init.*`` keys win, with a note."""
+    meta = logs.read_scenario_yaml(sd_export / "scenario.yaml")
+    assert meta["init_sd"] == {"pos_sd_m": 2.5, "vel_sd_mps": 0.05, "roll_pitch_sd_deg": 0.01,
+                               "heading_sd_deg": 0.3}
+    assert meta["lever_arm_sd_m"] == 0.05
+    first = logs.read_table(meta["files"]["imu"], "imu")[0, 0]
+    assert meta["init_time_s"] == pytest.approx(first - 1 / meta["imu_rate_hz"], abs=1e-9)
+    assert "init is the state at init_time_s" in (sd_export / "scenario.yaml").read_text()
+    scen = f"data.scenario={sd_export / 'scenario.yaml'}"
+    spec = cli.compose_spec(["experiment=replay", scen])
+    direct = cli.compose_spec(["init.pos_sd_m=2.5", "init.heading_sd_deg=0.3",
+                               "gnss.lever_arm_sd_m=0.05", "seeds=1"])
+    for name in spec.models:
+        assert (spec.models[name].arrays()[-1] == direct.models[name].arrays()[-1]).all()
+    given = cli.compose_spec(["experiment=replay", scen, "init.pos_sd_m=0.1"])
+    assert given.config["init"]["pos_sd_m"] == 0.1
+    assert any("initial sds are the ones given" in n for n in given.notes)
+
+
+def test_a_scenario_with_a_bad_initial_sd_is_refused(sd_export, tmp_path):
+    text = (sd_export / "scenario.yaml").read_text().replace("pos_sd_m: 2.5", "pos_sd_m: -1")
+    bad = tmp_path / "scenario.yaml"
+    bad.write_text(text)
+    with pytest.raises(logs.DataError, match=r"`init_sd.pos_sd_m` must be a finite non-negative"):
+        logs.read_scenario_yaml(bad)

@@ -301,6 +301,15 @@ def _recorded_defaults(c: DictConfig, given: list[str]) -> list[str]:
                     c.imu[sensor][key] = value
             notes.append(f"replay of {c.data.scenario}: tuned with the IMU datasheet it recorded "
                          f"({recorded_rate:g} Hz); give imu=... or imu.* to tune otherwise")
+    init_given = [k for k in given if groups.key_in(k, ("init",))]
+    if meta.get("init_sd") and not init_given:
+        for key, value in meta["init_sd"].items():
+            c.init[key] = value
+    elif meta.get("init_sd"):
+        notes.append(f"replay of {c.data.scenario}: the filter's initial sds are the ones given "
+                     f"({', '.join(sorted(init_given)[:3])}), not the recorded ones")
+    if "lever_arm_sd_m" in meta and not groups.key_in("gnss.lever_arm_sd_m", given):
+        c.gnss.lever_arm_sd_m = meta["lever_arm_sd_m"]
     return notes
 
 

@@ -365,9 +365,15 @@ INIT_KEYS = ("lat_deg", "lon_deg", "height_m", "vel_n_mps", "vel_e_mps", "vel_d_
              "pitch_deg", "heading_deg")
 """The initial state of a replay (``data.init``, and ``init`` of a scenario.yaml), in order."""
 
-SCENARIO_KEYS = ("imu_rate_hz", "lever_arm_m", "true_lever_arm_m", "init", "imu", "files", "seed", "run")
+INIT_SD_KEYS = ("pos_sd_m", "vel_sd_mps", "roll_pitch_sd_deg", "heading_sd_deg")
+"""The filter's initial-error sds of a scenario.yaml's ``init_sd`` (the ``init`` group)."""
+
+SCENARIO_KEYS = ("imu_rate_hz", "lever_arm_m", "true_lever_arm_m", "lever_arm_sd_m", "init",
+                 "init_time_s", "init_sd", "imu", "files", "seed", "run")
 """The keys of a scenario.yaml (:func:`read_scenario_yaml`); ``files``, ``imu_rate_hz`` and
-``lever_arm_m`` are required."""
+``lever_arm_m`` are required. Time convention: an IMU row's ``time_s`` ends the interval of
+its increments, and ``init`` is the state at ``init_time_s``, the start of the first row's
+interval (its ``time_s`` minus ``1 / imu_rate_hz``)."""
 
 SCENARIO_FILES = ("imu", "gnss", "reference")
 
@@ -410,6 +416,21 @@ def _check_scenario(meta) -> None:
                                  f"{', '.join(INIT_KEYS)}")
             if k not in init or not _number(init[k]):
                 raise ValueError(f"`init.{k}` must be a finite number, got {init.get(k)!r}")
+    init_sd = meta.get("init_sd")
+    if init_sd is not None:
+        if not isinstance(init_sd, dict):
+            raise ValueError(f"`init_sd` must be a mapping of {', '.join(INIT_SD_KEYS)}, got "
+                             f"{init_sd!r}")
+        for k, v in init_sd.items():
+            if k not in INIT_SD_KEYS:
+                raise ValueError(f"`init_sd.{k}` is not an initial-error sd; one of "
+                                 f"{', '.join(INIT_SD_KEYS)}")
+            if not _number(v) or v < 0:
+                raise ValueError(f"`init_sd.{k}` must be a finite non-negative number, got {v!r}")
+    for k in ("lever_arm_sd_m", "init_time_s"):
+        if k in meta and (not _number(meta[k]) or (k == "lever_arm_sd_m" and meta[k] < 0)):
+            raise ValueError(f"`{k}` must be a finite{' non-negative' if k != 'init_time_s' else ''} "
+                             f"number, got {meta[k]!r}")
     if not isinstance(meta.get("imu", {}), dict):
         raise ValueError(f"`imu` must be a mapping (the IMU datasheet), got {meta['imu']!r}")
     for k in ("seed", "run"):

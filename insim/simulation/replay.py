@@ -325,10 +325,17 @@ def replay_scenario(spec: ReplaySpec, rate_hz: float | None = None):
 
 
 def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 10.0,
-                    imu_datasheet: dict | None = None) -> dict[str, Path]:
+                    imu_datasheet: dict | None = None, init_sd: dict | None = None,
+                    lever_arm_sd_m: float | None = None) -> dict[str, Path]:
     """Write a simulated scenario as a log: IMU increments, GNSS positions with their sds,
     the truth as a reference trajectory (at ``reference_rate_hz``, on IMU samples), and
-    ``scenario.yaml`` with the sensor spec, lever arm and the filter's initial state."""
+    ``scenario.yaml`` with the sensor spec (``imu_datasheet``), the lever arm and its sd, the
+    filter's initial state ``init`` at ``init_time_s`` and its initial-error sds ``init_sd``
+    (the ``init`` group's keys), which a replay of the scenario takes as its defaults.
+
+    Time convention: an IMU row's ``time_s`` is the end of the interval of its increments; the
+    initial state is at the start of the first row's interval, ``init_time_s`` = the first
+    row's ``time_s`` minus ``1 / imu_rate_hz`` (the filter's first record)."""
     out_dir = Path(out_dir)
     m, ref = sc.measurements, sc.reference
     ext = ".csv" if fmt == "csv" else ".txt"
@@ -357,12 +364,19 @@ def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 1
         "lever_arm_m": [float(x) for x in m.lever_arm_b],
         "true_lever_arm_m": [float(x) for x in ref.lever_arm_b],
         "init": init,
+        "init_time_s": float(m.time[0]),
         "imu": imu_datasheet or {},
         "files": {k: p.name for k, p in paths.items()},
         "seed": int(sc.seed), "run": int(sc.run),
     }
+    if init_sd:
+        meta["init_sd"] = {k: float(v) for k, v in init_sd.items()}
+    if lever_arm_sd_m is not None:
+        meta["lever_arm_sd_m"] = float(lever_arm_sd_m)
     paths["scenario"] = out_dir / "scenario.yaml"
     write_scenario_yaml(paths["scenario"], meta,
                         "insim scenario export: replay it with\n"
-                        f"  insim experiment=replay data.scenario={paths['scenario']}")
+                        f"  insim experiment=replay data.scenario={paths['scenario']}\n"
+                        "An IMU row's time_s ends the interval of its increments; init is the "
+                        "state at init_time_s,\nthe start of the first row's interval.")
     return paths
