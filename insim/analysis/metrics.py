@@ -354,7 +354,8 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
     ``outage_vel_max_mps`` and ``outage_heading_max_deg`` are over the records inside gaps
     (NaN without gaps), ``outage_pos_end_m`` the worst position error at the end of a gap
     (its last record before GNSS returns). The series carry ``gaps`` (k, 2) (s from the
-    start) and ``outages`` (one row per gap, :func:`outage_table`).
+    start), ``outages`` (one row per gap, :func:`outage_table`) and ``rph_sigma`` (m, 3), the
+    Euler-angle sigmas of every record (:func:`euler_sigma`).
     """
     err = errors(solution, scenario)
     t0 = scenario.time[0]
@@ -401,7 +402,7 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
         "outage_heading_max_deg": _max(np.abs(rph[gap, HEADING])) * RAD2DEG,
     }
     series = {"t_s": t_rel, "nees_nav": e_nav / N_NAV, "err": err, "nis": nis_v / 3,
-              "gaps": gaps, "outages": outages}
+              "gaps": gaps, "outages": outages, "rph_sigma": esig}
     return row, series
 
 

@@ -147,7 +147,7 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
     err = row_series["err"]
     out = {"t_s": row_series["t_s"][rows], "nees_nav": row_series["nees_nav"][rows],
            "epoch_err": np.c_[err.nav[rows, :6], err.rph[rows]].astype(np.float32),
-           "epoch_sd": np.c_[sol.sigma[rows, :6], metrics.euler_sigma(sol)[rows]].astype(
+           "epoch_sd": np.c_[sol.sigma[rows, :6], row_series["rph_sigma"][rows]].astype(
                np.float32),
            "nis_epoch": nis_rec[rows], "gnss_t_s": sol.gnss_time - sc.time[0],
            "nis": row_series["nis"], "gaps": row_series["gaps"],
@@ -161,7 +161,7 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
         t0_s=np.float64(sc.time[0]), rec_epoch=sol.epoch, sol_lla=sol.lla, sol_vel_n=sol.vel_n,
         sol_rph=dcm_to_euler(np.nan_to_num(sol.C_bn)), rec_t_s=row_series["t_s"], nav_err=err.nav,
         rph_err=err.rph, sigma=sol.sigma,
-        rph_sigma=metrics.euler_sigma(sol), innovation=sol.innovation,
+        rph_sigma=row_series["rph_sigma"], innovation=sol.innovation,
         innovation_sd=np.sqrt(np.einsum("kii->ki", sol.S)), residual=sol.residual)
     truth = metrics.true_sensor_state(sol, sc, sol.record_index)
     for q in QUANTITIES:
