@@ -1,7 +1,11 @@
-"""Analysis layer: errors against a reference, RMS, NEES/NIS and chi-square consistency.
+"""Analysis layer: errors against a reference, RMS, NEES/NIS and chi-square consistency;
+observability; IMU noise parameters from a static log.
 
 :mod:`~insim.analysis.metrics` reads a stored ``Solution`` and its scenario's
 :class:`~insim.simulation.scenario.Reference`; it never re-runs a filter.
+:mod:`~insim.analysis.observability` reads filter runs (and runs the unaided twin).
+:mod:`~insim.analysis.allan` fits Allan deviations of a static IMU record and writes an
+``imu`` preset.
 
 May import: :mod:`insim.base`, :mod:`insim.formats`, :mod:`insim.simulation`,
 :mod:`insim.navigation`.
