@@ -31,8 +31,8 @@ class Nodes:
     (N, 10) the navigation state (:mod:`insim.base.records` layout) before and after the
     update; ``est_prior``, ``est_post`` (N, n) the sensor and lever-arm estimates (zeros in
     the navigation slots) before and after; ``P_prior``, ``P_post`` (N, n, n) the covariance
-    before and after; ``Phi`` (N, n, n) the transition from the previous node (I at the
-    first); ``H`` (N, 3, n) the measurement matrix of the update.
+    before and after; ``Phi`` (N, n, n) the transition from the previous node (at the first,
+    from the start of the run; unused); ``H`` (N, 3, n) the measurement matrix of the update.
     """
 
     time: np.ndarray

@@ -47,7 +47,8 @@ Instead:
   interpolated linearly between its end values ``P_k^s / P_k^+`` and ``P_k+1^s / P_k+1^-``
   (both in (0, 1]); a covariance block (the attitude's, the full matrix at an epoch record
   off a node) is the forward block scaled congruently by the square roots of the ratios, so
-  it stays positive semi-definite with the forward correlations. Interpolating the ratio
+  it stays positive semi-definite with the forward correlations; at a node the blocks are
+  the exact smoothed ones. Interpolating the ratio
   rather than the change ``P^s - P`` matters where the forward covariance is curved over a
   node interval (the first seconds, when the initial uncertainty collapses): a linear change
   can overshoot the forward variance there and go negative, a ratio cannot.
@@ -178,6 +179,12 @@ def smooth(sol: Solution) -> Solution:
     var_s = var_post + np.einsum("kii->ki", dP_post)
 
     j, w, nxt = _bracket(nodes.time, sol.time)
+    if len(sol.time) and sol.record_index[0] == 0:
+        # record 0 is written before any update at the first sample (a GNSS epoch at t0):
+        # it belongs to its own record node, not to the update node of the same time
+        k0 = int(np.searchsorted(nodes.time, sol.time[0], side="left"))
+        if k0 < N and nodes.time[k0] == sol.time[0] and nodes.gnss[k0] < 0:
+            j[0], w[0] = k0, 0.0
     nav = np.concatenate([sol.lla, sol.vel_n, sol.q_bn], axis=1)
     out_nav, out_est = np.empty_like(nav), np.empty_like(sol.sensor)
     _correct(nav, np.ascontiguousarray(sol.sensor), j, w, d_post, d_prior, out_nav, out_est)
@@ -187,6 +194,8 @@ def smooth(sol: Solution) -> Solution:
     root = np.sqrt(ratio)
     var = sol.var * ratio
     P_att = sol.P_att * root[:, 6:9, None] * root[:, None, 6:9]
+    at_node = (w == 0.0) & (j >= 0)
+    P_att[at_node] = sol.P_att[at_node] + dP_post[j[at_node], 6:9, 6:9]   # exact at a node
     P = sol.P.copy()
     rows = sol.epoch_rows
     for s in range(0, len(rows), CHUNK):
