@@ -421,7 +421,8 @@ def test_ctrl_c_prints_one_line_and_a_rerun_resumes_to_identical_tables(tmp_path
     args = [*TINY[:3], "seeds=16", *TINY[4:]]
     out = tmp_path / "out"
     run = insim(*args, f"hydra.run.dir={out}", wait=False)
-    montecarlo.run_study(cli.compose_spec(args), tmp_path / "reference", note=None)  # meanwhile
+    # the reference run comes after the interrupt: run here meanwhile, it competed with the
+    # command for the 2 cores and, with cold numba caches, let the command finish first
     t0 = time.time()
     while not (out / "runs").is_dir() or not list((out / "runs").glob("*.npz")):
         assert time.time() - t0 < 120 and run.poll() is None, run.stderr.read()
@@ -433,6 +434,7 @@ def test_ctrl_c_prints_one_line_and_a_rerun_resumes_to_identical_tables(tmp_path
     stored = list((out / "runs").iterdir())
     assert 0 < len(stored) < 48 and all(montecarlo.load_result(p) for p in stored)
     assert not (out / "runs.csv").exists()
+    montecarlo.run_study(cli.compose_spec(args), tmp_path / "reference", note=None)
     again = insim(*args, f"hydra.run.dir={out}")
     assert again.returncode == 0, again.stderr
     assert _tables(out) == _tables(tmp_path / "reference")
