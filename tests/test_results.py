@@ -272,7 +272,14 @@ def insim(*args, wait=True, umask=None, prefix=()):
               env={**os.environ, "HYDRA_FULL_ERROR": "0"},
               preexec_fn=(lambda: os.umask(umask)) if umask is not None else None)
     if not wait:
-        return subprocess.Popen(cmd, **kw)
+        # the command gets Ctrl-C as a terminal would deliver it: a child inherits an ignored
+        # SIGINT (SIG_IGN survives exec), and something earlier in a full test session (a
+        # dask cluster's processes) can leave the test process ignoring it
+        def child():
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            if umask is not None:
+                os.umask(umask)
+        return subprocess.Popen(cmd, **{**kw, "preexec_fn": child})
     return subprocess.run(cmd, timeout=600, **kw)
 
 
