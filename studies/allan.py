@@ -26,7 +26,7 @@ axis, its 95 % band, the fitted curve and the edf; deg/h and micro-g), ``fit.csv
 truth when simulated), ``imu_fit.yaml`` (an IMU preset: copy it to a ``--config-dir``'s
 ``imu/`` to use it as ``imu=imu_fit``; it is checked here by composing and validating a
 configuration with it), and ``figures/allan_gyro.png``, ``figures/allan_accel.png``. The
-method, its choices and references are in :mod:`insim.analysis.allan`.
+method, its choices and references are in :mod:`insim.analysis.allan` and its modules.
 """
 
 from __future__ import annotations

@@ -46,7 +46,7 @@ def test_gauss_markov_allan_variance_closed_form():
     assert allan.avar_terms([1e6], 0, 0, sigma, tau)["gm"][0] == pytest.approx(
         2 * sigma**2 * tau / 1e6, rel=1e-3)
     x = np.array([0.01 * (1 - 1e-12), 0.01])
-    shape = allan._gm_shape(x * tau, tau)
+    shape = allan.model._gm_shape(x * tau, tau)
     assert shape[0] == pytest.approx(shape[1], rel=1e-12)
     spec = sensors.SensorSpec(white=0.3, rw=0.02, gm_sd=sigma, gm_tau=tau)
     np.testing.assert_allclose(allan.avar_model(T, 0.3, 0.02, sigma, tau),
@@ -94,7 +94,7 @@ def test_covariance_quadrature_matches_the_exact_double_sum(params):
         for b, mb in enumerate(m):
             Ma, Mb = n + 1 - 2 * ma, n + 1 - 2 * mb
             lag = np.arange(-(Ma - 1), Mb).astype(float)
-            C = sum(d[i] * d[j] * allan._phase_gcov((lag + j * mb - i * ma) * dt, *params)
+            C = sum(d[i] * d[j] * allan.model._phase_gcov((lag + j * mb - i * ma) * dt, *params)
                     for i in range(3) for j in range(3))
             count = np.clip(np.minimum(Ma, Mb - lag) - np.maximum(0, -lag), 0, None)
             exact[a, b] = 2 * np.sum(count * C**2) / (4 * ma**2 * mb**2 * dt**4 * Ma * Mb)
