@@ -97,9 +97,9 @@ def test_covariance_propagation_rate_is_immaterial():
     np.testing.assert_allclose(sig[2], sig[0], rtol=0.01)
 
 
-def _consistency(n_runs, duration, rate, seed=1):
-    spec = _spec(duration=duration, rate=rate)
-    ne, ni, nf = [], [], []
+def _consistency(n_runs, duration, rate, seed=1, velocity=False):
+    spec = _spec(duration=duration, rate=rate, velocity=velocity)
+    ne, ni, nf, nv = [], [], [], []
     for r in range(n_runs):
         sc, sol = _run(spec, "m15", seed, r)
         assert not sol.diverged
@@ -107,6 +107,7 @@ def _consistency(n_runs, duration, rate, seed=1):
         rows = sol.epoch_rows  # the GNSS epochs (1 Hz, no outage), where the full P is kept
         ne.append(series["nees_nav"][rows])
         ni.append(series["nis"])
+        nv.append(series["nis_vel"])
         nf.append(metrics.full_nees(sol, series["err"])[rows] / sol.model.n_states)
 
     def inside(x, dof):
@@ -114,7 +115,8 @@ def _consistency(n_runs, duration, rate, seed=1):
         a = np.mean(x, axis=0)
         return np.mean((a >= lo) & (a <= hi))
 
-    return inside(ne, 9), inside(ni, 3), inside(nf, 27)
+    out = inside(ne, 9), inside(ni, 3), inside(nf, 27)
+    return (*out, inside(nv, 3)) if velocity else out
 
 
 def test_matched_model_is_consistent_fast():
@@ -130,6 +132,22 @@ def test_matched_model_is_consistent_fast():
     assert in_nees >= 0.90
     assert in_nis >= 0.90
     assert in_full >= 0.90
+
+
+def test_matched_model_is_consistent_with_gnss_velocity():
+    """The same with GNSS velocity measurements (sds 0.02, 0.02, 0.04 m/s, lever-arm
+    velocity term): navigation ANEES, both NIS (position and velocity, each 3 dof) and the
+    full-state ANEES inside their 95 % bands at >= 90 % of the epochs (ideal 95 %).
+    Measured (base seed 2): navigation 99.5 %, position NIS 95.5 %, full state 98.7 %,
+    velocity NIS 94.7 %. Without the lever-arm velocity term in the model the velocity
+    NIS falls to 54 % and the navigation NEES to 25 % of the epochs in band (measured: the
+    antenna turns at up to 0.1 rad/s on a 1.25 m arm)."""
+    in_nees, in_nis, in_full, in_vel = _consistency(20, 600.0, 100.0, seed=2, velocity=True)
+    print(f"in band: NEES {in_nees:.3f}, NIS {in_nis:.3f}, full {in_full:.3f}, velocity NIS {in_vel:.3f}")
+    assert in_nees >= 0.90
+    assert in_nis >= 0.90
+    assert in_full >= 0.90
+    assert in_vel >= 0.90
 
 
 @pytest.mark.slow

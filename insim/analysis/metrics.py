@@ -218,12 +218,17 @@ def full_nees(solution, err: Errors) -> np.ndarray:
     return out
 
 
-def nis(solution) -> np.ndarray:
-    """NIS ``z^T S^-1 z`` (g,) of the GNSS innovations (3 dof)."""
-    ok = np.all(np.isfinite(solution.innovation), axis=1)
+def nis(solution, velocity: bool = False) -> np.ndarray:
+    """NIS ``z^T S^-1 z`` (g,) of the GNSS position innovations (3 dof), or with
+    ``velocity`` of the velocity innovations (3 dof; NaN everywhere without velocities)."""
+    z = solution.vel_innovation if velocity else solution.innovation
+    S = solution.vel_S if velocity else solution.S
     out = np.full(len(solution.gnss_time), np.nan)
+    if z is None:
+        return out
+    ok = np.all(np.isfinite(z), axis=1)
     if ok.any():
-        out[ok] = nees(solution.innovation[ok], solution.S[ok])
+        out[ok] = nees(z[ok], S[ok])
     return out
 
 
@@ -346,7 +351,8 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
     :func:`insim.navigation.ekf.run`: a 10 Hz grid and every GNSS epoch, so spans without
     GNSS are scored like the rest). RMS are 3-D for position and velocity; ``nees_nav`` is
     the time mean of NEES_nav / 9 (a summary, not a test: errors are correlated in time);
-    ``nis`` the time mean of NIS / 3 (a valid test: innovations are white).
+    ``nis`` the time mean of NIS / 3 (a valid test: innovations are white), ``nis_vel``
+    the same of the velocity innovations (NaN without GNSS velocities).
 
     GNSS coverage: ``gnss_epochs`` the epochs the filter used, ``outage_s`` the length of
     the GNSS gaps (:func:`gnss_gaps`) inside the scored window. ``aided_pos_rms_m`` is the
@@ -365,6 +371,7 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
     sig = np.sqrt(solution.var[:, :6])  # position and velocity sds
     esig = euler_sigma(solution)
     nis_v = nis(solution)
+    nis_vel = nis(solution, velocity=True)
     nis_ok = np.isfinite(nis_v)
     gaps = gnss_gaps(solution.gnss_time[nis_ok] - t0, max(skip_s, 0.0), t_rel[-1])
     tol = 0.5 * float(np.median(np.diff(scenario.time[:1000])))
@@ -384,6 +391,7 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
         "nees_nav": _mean(e_nav[w]) / N_NAV,
         "diverged": bool(solution.diverged),
         "nis": _mean(nis_v) / 3,
+        "nis_vel": _mean(nis_vel) / 3,
         "nees_full": _mean(full_nees(solution, err)[w]) / solution.model.n_states,
         "pos_sd_m": _mean(np.linalg.norm(sig[w][:, POS], axis=1)),
         "vel_sd_mps": _mean(np.linalg.norm(sig[w][:, VEL], axis=1)),
@@ -402,6 +410,7 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
         "outage_heading_max_deg": _max(np.abs(rph[gap, HEADING])) * RAD2DEG,
     }
     series = {"t_s": t_rel, "nees_nav": e_nav / N_NAV, "err": err, "nis": nis_v / 3,
+              "nis_vel": nis_vel / 3,
               "gaps": gaps, "outages": outages, "rph_sigma": esig}
     return row, series
 
@@ -434,7 +443,7 @@ def consistency_verdict(solution, series: dict, skip_s: float = 0.0) -> Verdict:
     series : dict
         The series of :func:`run_metrics`: ``t_s`` (m,) record times from the start,
         ``nees_nav`` (m,) NEES / 9 at the records (NaN without truth), ``nis`` (g,) NIS / 3
-        at the GNSS epochs.
+        at the GNSS epochs, and optionally ``nis_vel`` (g,) that of the velocity innovations.
     skip_s : float
         The NEES test looks at the records after this time, as ``nees_nav`` does.
 
@@ -451,7 +460,9 @@ def consistency_verdict(solution, series: dict, skip_s: float = 0.0) -> Verdict:
     consistent filter are white with covariance S, so over a run's N epochs the sum of the
     NIS is chi-square with 3N degrees of freedom [1]_, and the run's mean NIS / 3 (the
     ``nis`` column) must lie in the two-sided :data:`NIS_LEVEL` band
-    ``chi2_band(N, 3, NIS_LEVEL)``: [0.956, 1.045] for 3600 epochs. Both sides count: NIS
+    ``chi2_band(N, 3, NIS_LEVEL)``: [0.956, 1.045] for 3600 epochs. With GNSS velocities
+    the velocity innovations get the same test of their own (the two sets are tested
+    apart, since the kept innovation covariances are the blocks of each). Both sides count: NIS
     above the band is an overconfident filter, below it an underconfident one. The test
     gets sharper with N: over 10 h at 1 Hz it detects a mismatch of about 1.5 % in S.
 
@@ -475,15 +486,16 @@ def consistency_verdict(solution, series: dict, skip_s: float = 0.0) -> Verdict:
     if solution.status == "diverged" or solution.diverged:
         return Verdict("diverged", solution.message or "diverged")
     failed = []
-    nis_v = _finite(series["nis"])
-    if nis_v.size:
-        mean = float(np.mean(nis_v))
-        lo, hi = chi2_band(nis_v.size, 3, NIS_LEVEL)
-        if not lo <= mean <= hi:
-            side = "overconfident" if mean > hi else "underconfident"
-            failed.append(f"NIS: mean NIS/3 {mean:.4g} outside its {100 * NIS_LEVEL:g} % "
-                          f"chi-square band [{lo:.4g}, {hi:.4g}] over {nis_v.size} epochs "
-                          f"({side})")
+    for key, what in (("nis", "NIS/3"), ("nis_vel", "velocity NIS/3")):
+        nis_v = _finite(series.get(key, np.zeros(0)))
+        if nis_v.size:
+            mean = float(np.mean(nis_v))
+            lo, hi = chi2_band(nis_v.size, 3, NIS_LEVEL)
+            if not lo <= mean <= hi:
+                side = "overconfident" if mean > hi else "underconfident"
+                failed.append(f"NIS: mean {what} {mean:.4g} outside its {100 * NIS_LEVEL:g} % "
+                              f"chi-square band [{lo:.4g}, {hi:.4g}] over {nis_v.size} epochs "
+                              f"({side})")
     t = np.asarray(series["t_s"], float)
     nees_v = np.asarray(series["nees_nav"], float)[t >= skip_s] * N_NAV
     nees_v = nees_v[np.isfinite(nees_v)]

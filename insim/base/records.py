@@ -32,11 +32,28 @@ def pack(lla, vel_n, C_bn) -> np.ndarray:
 @dataclass
 class GnssMeasurements:
     """Antenna positions: ``time`` (g,) s, ``lla`` (g, 3) rad/rad/m, ``sd_ned`` (g, 3) m
-    (per-epoch standard deviations; the update uses ``R = diag(sd^2)``)."""
+    (per-epoch standard deviations; the update uses ``R = diag(sd^2)``), and optionally the
+    antenna velocities ``vel_n`` (g, 3) NED m/s with their sds ``sd_vel`` (g, 3) m/s (both
+    or neither; with them every epoch updates position and velocity)."""
 
     time: np.ndarray
     lla: np.ndarray
     sd_ned: np.ndarray
+    vel_n: np.ndarray | None = None
+    sd_vel: np.ndarray | None = None
+
+    def __post_init__(self):
+        if (self.vel_n is None) != (self.sd_vel is None):
+            raise ValueError("`vel_n` and `sd_vel` go together: give both or neither")
+        if self.vel_n is not None:
+            g = len(self.time)
+            if np.shape(self.vel_n) != (g, 3) or np.shape(self.sd_vel) != (g, 3):
+                raise ValueError(f"`vel_n` and `sd_vel` must have shape ({g}, 3), one row per epoch")
+
+    @property
+    def has_velocity(self) -> bool:
+        """Whether the epochs carry velocities."""
+        return self.vel_n is not None
 
 
 @dataclass

@@ -315,20 +315,32 @@ def _recorded_defaults(c: DictConfig, given: list[str]) -> list[str]:
 
 def _fingerprinted(cfg: dict, replay, given: list[str]) -> dict:
     """The configuration as the study's fingerprint sees it (:func:`insim.experiments.study.fingerprint`
-    hashes it): ``gnss.sd_scale`` left out at its default of 1 (studies made before the key
-    existed keep their fingerprints); for a replay, what the given keys made of it that the
+    hashes it): ``gnss.sd_scale`` left out at its default of 1 and the velocity keys where
+    they do not act (a simulation without velocities; a replay's ``gnss.velocity`` null and
+    its ``sd_vel_*`` unless given), so studies made before the keys existed keep their
+    fingerprints; for a replay, what the given keys made of it that the
     values alone do not say (``_replay``: the decimation rate, the replacing sds, a lever arm
     given over a ``data.scenario``'s; a replay with ``gnss.sd_n_m=0.03`` given is not one with
     the file's sds); and the files' stamps (:func:`_with_file_stamps`)."""
     cfg = dict(cfg)
     if cfg.get("gnss", {}).get("sd_scale") == 1.0:
         cfg["gnss"] = {k: v for k, v in cfg["gnss"].items() if k != "sd_scale"}
+    if "gnss" in cfg:
+        # the velocity keys as far as they act: a simulation without velocities ignores all
+        # of them, a replay takes its sds from the file unless given (``_replay`` below)
+        g = cfg["gnss"]
+        drop_all = not g.get("velocity") and replay is None
+        cfg["gnss"] = {k: v for k, v in g.items()
+                       if not (k.startswith("sd_vel_") and (drop_all or replay is not None))
+                       and not (k == "velocity" and (drop_all or v is None))}
     if replay is not None:
         extra: dict[str, Any] = {}
         if replay.gnss_rate_hz is not None:
             extra["gnss_rate_hz"] = replay.gnss_rate_hz
         if any(v is not None for v in replay.sd_ned):
             extra["sd_ned"] = list(replay.sd_ned)
+        if any(v is not None for v in replay.sd_vel):
+            extra["sd_vel"] = list(replay.sd_vel)
         if cfg.get("data", {}).get("scenario") and groups.key_in("gnss.lever_arm_m", given):
             extra["lever_arm_b"] = list(replay.lever_arm_b)
         if extra:

@@ -261,6 +261,13 @@ class GnssConf:
     simulation keys: given to a replay, each is an error
     (:data:`REPLAY_SIMULATION_KEYS`). "Given" means on the command line or in your own
     experiment file, not a schema default or insim's presets.
+
+    Velocity (``velocity``, ``sd_vel_{n,e,d}_mps``): in a simulation ``velocity: true``
+    adds the antenna velocity to every epoch with white noise of those sds (also the
+    filter's R), and the filter updates position and velocity together; null or false:
+    positions only. In a replay null uses the GNSS file's velocity columns when it has them,
+    true requires them, false ignores them; each ``sd_vel_*`` given replaces the file's sd of
+    that axis, and ``sd_scale`` multiplies them as it does the position sds.
     """
 
     rate_hz: float = 1.0
@@ -277,6 +284,10 @@ class GnssConf:
     lever_arm_sd_m: float = 0.02
     outages: list = field(default_factory=list, metadata=value_kind("pairs"))
     offset_s: float = 0.0
+    velocity: bool | None = None
+    sd_vel_n_mps: float = 0.02
+    sd_vel_e_mps: float = 0.02
+    sd_vel_d_mps: float = 0.04
 
 
 LEVER_ARM_SD_M = (0.0, 10.0)
@@ -288,6 +299,7 @@ SD_SCALE = (0.0, 1000.0)
 _GNSS_KEYS = {
     **{f"sd_ned[{i}]": f"gnss.sd_{axis}_m" for i, axis in enumerate("ned")},
     **{f"gm_sd_ned[{i}]": f"gnss.gm_sd_{axis}_m" for i, axis in enumerate("ned")},
+    **{f"sd_vel_ned[{i}]": f"gnss.sd_vel_{axis}_mps" for i, axis in enumerate("ned")},
     "lever_arm_b": "gnss.lever_arm_m",
 }
 """Config key of each :class:`GnssSpec` parameter whose name differs."""
@@ -300,7 +312,8 @@ def gnss_spec(g) -> GnssSpec:
         rate_hz=float(g.rate_hz), sd_ned=(g.sd_n_m, g.sd_e_m, g.sd_d_m),
         gm_sd_ned=(g.gm_sd_n_m, g.gm_sd_e_m, g.gm_sd_d_m), gm_tau_s=g.gm_tau_s,
         lever_arm_b=plain(g.lever_arm_m), outages=plain(g.outages),
-        offset_s=g.offset_s), _GNSS_KEYS)
+        offset_s=g.offset_s, velocity=bool(g.velocity),
+        sd_vel_ned=(g.sd_vel_n_mps, g.sd_vel_e_mps, g.sd_vel_d_mps)), _GNSS_KEYS)
     check(finite(g.lever_arm_sd_m) and g.lever_arm_sd_m >= 0, "gnss.lever_arm_sd_m",
           f"must be finite and non-negative, got {g.lever_arm_sd_m}")
     bounded("gnss.lever_arm_sd_m", g.lever_arm_sd_m, *LEVER_ARM_SD_M, "m")
@@ -475,7 +488,8 @@ REPLAY_SIMULATION_KEYS = {
 """The simulation keys a replay refuses when they are given (key or group prefix: why)."""
 REPLAY_ACTING_KEYS = (
     "kind", "models", "compare", "model", "imu", "tuning", "gnss.rate_hz", "gnss.sd_n_m", "gnss.sd_e_m",
-    "gnss.sd_d_m", "gnss.sd_scale", "gnss.lever_arm_m", "gnss.lever_arm_sd_m", "gnss.outages", "init",
+    "gnss.sd_d_m", "gnss.sd_scale", "gnss.lever_arm_m", "gnss.lever_arm_sd_m", "gnss.outages",
+    "gnss.velocity", "gnss.sd_vel_n_mps", "gnss.sd_vel_e_mps", "gnss.sd_vel_d_mps", "init",
     "filter", "metrics", "data", "smoother")
 """The keys (or groups) that act in a replay: the models and their tuning (``imu`` is the
 filter's datasheet, ``imu.rate_hz`` must be the log's rate, ``tuning`` overrides it), the
@@ -485,7 +499,8 @@ metrics and the data."""
 REPLAY_HARMLESS_KEYS = ("name", "seeds", "n_jobs", "backend", "dask_address", "figures", "progress",
                         "figure_runs")
 """The keys that run a replay without changing its results (``seeds`` must be 1)."""
-REPLAY_GIVEN_KEYS = ("gnss.rate_hz", "gnss.sd_n_m", "gnss.sd_e_m", "gnss.sd_d_m", "gnss.lever_arm_m")
+REPLAY_GIVEN_KEYS = ("gnss.rate_hz", "gnss.sd_n_m", "gnss.sd_e_m", "gnss.sd_d_m", "gnss.lever_arm_m",
+                     "gnss.sd_vel_n_mps", "gnss.sd_vel_e_mps", "gnss.sd_vel_d_mps")
 """The keys that act in a replay only when given (not given: the log's epochs, the file's sds,
 a ``data.scenario``'s lever arm)."""
 
@@ -505,7 +520,9 @@ def check_replay_keys(given) -> None:
 
 
 _REPLAY_GNSS_FIELDS = {"outages": "gnss.outages", "sd_scale": "gnss.sd_scale", "gnss_rate_hz": "gnss.rate_hz",
-                       **{f"sd_ned[{i}]": f"gnss.sd_{a}_m" for i, a in enumerate("ned")}}
+                       **{f"sd_ned[{i}]": f"gnss.sd_{a}_m" for i, a in enumerate("ned")},
+                       **{f"sd_vel[{i}]": f"gnss.sd_vel_{a}_mps" for i, a in enumerate("ned")},
+                       "velocity": "gnss.velocity"}
 """Config key of each GNSS field of ReplaySpec."""
 
 
@@ -556,11 +573,15 @@ def replay_spec(d, rate_hz: float, g, skip_s: float, given=()):
               f"got {g.rate_hz}")
         gnss_rate = float(g.rate_hz)
     sd_ned = tuple(float(g[f"sd_{a}_m"]) if key_in(f"gnss.sd_{a}_m", given) else None for a in "ned")
+    sd_vel = tuple(float(g[f"sd_vel_{a}_mps"]) if key_in(f"gnss.sd_vel_{a}_mps", given) else None
+                   for a in "ned")
     try:
         spec = replay.ReplaySpec(str(imu_path), str(gnss_path), str(ref_path) if ref_path else None,
                                  d.start_s, d.end_s, init_t, float(rate_hz), lever,
                                  outages=tuple(tuple(o) for o in plain(g.outages)),
-                                 sd_scale=float(g.sd_scale), sd_ned=sd_ned, gnss_rate_hz=gnss_rate)
+                                 sd_scale=float(g.sd_scale), sd_ned=sd_ned, gnss_rate_hz=gnss_rate,
+                                 velocity=None if g.velocity is None else bool(g.velocity),
+                                 sd_vel=sd_vel)
     except ValueError as e:  # the values are checked already (check_data, gnss_spec)
         message = str(e)
         gnss_field = next((k for f, k in _REPLAY_GNSS_FIELDS.items() if message.startswith(f"`{f}")), None)
@@ -582,6 +603,8 @@ def replay_spec(d, rate_hz: float, g, skip_s: float, given=()):
     check(bool(np.any(in_span)), "data.gnss",
           f"{spec.gnss}: no GNSS epoch inside the replayed IMU span [{t0:.3f}, {t1:.3f}] s "
           "(`data.start_s` / `data.end_s` select the window): a replay needs GNSS")
+    check(spec.velocity is not True or log.gnss_vel is not None, "gnss.velocity",
+          f"is true but {spec.gnss} has no velocity columns ({', '.join(logs.GNSS_VEL_COLUMNS)})")
     library_object("gnss", lambda: replay.replay_gnss(spec, log),
                    {"gnss_rate_hz": "gnss.rate_hz", "outages": "gnss.outages"})
     span = t1 - t0

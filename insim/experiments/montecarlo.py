@@ -84,7 +84,7 @@ from .study import StudySpec, fingerprint
 
 RUN_COLUMNS = ["model", "pass", "seed", "pos_rms_m", "pos_max_m", "vel_rms_mps", "roll_rms_deg",
                "pitch_rms_deg", "heading_rms_deg", "nees_nav", "diverged"]
-EXTRA_COLUMNS = ["nis", "nees_full", "pos_sd_m", "vel_sd_mps", "roll_sd_deg", "pitch_sd_deg",
+EXTRA_COLUMNS = ["nis", "nis_vel", "nees_full", "pos_sd_m", "vel_sd_mps", "roll_sd_deg", "pitch_sd_deg",
                  "heading_sd_deg", "innov_rms_m", "resid_rms_m", "n_states", "base_seed"]
 OUTAGE_COLUMNS = ["gnss_epochs", "outage_s", "aided_pos_rms_m", "outage_pos_rms_m",
                   "outage_pos_max_m", "outage_pos_end_m", "outage_vel_max_mps",
@@ -101,11 +101,12 @@ NON_METRICS = {"model", "pass", "seed", "diverged", "n_states", "base_seed", *ST
 PASSES = ("forward", "smoothed")
 """The passes of a model: the filter, and with ``StudySpec.smoother`` the RTS smoother over it
 (:mod:`insim.navigation.smoother`). Both are stored in the model's result file."""
-RESULTS_VERSION = 5
+RESULTS_VERSION = 6
 """Layout of the stored results; a stored result of another version is recomputed (2: rows
 carry ``status`` and ``reason``; 3: records at ``metrics.rate_hz`` with outages scored; 4:
 the figure runs carry the navigation solution; 5: rows carry their ``pass``, and a smoothed
-pass may be stored beside the forward one).
+pass may be stored beside the forward one; 6: rows carry ``nis_vel``, the verdict tests the
+velocity innovations).
 Bump it whenever ``run_task``'s rows or series change."""
 BOOTSTRAP_RESAMPLES = 9999
 """Resamples of the BCa bootstrap intervals of ``summary.csv``."""

@@ -26,6 +26,7 @@ ACCURACY_ROWS = [
     ("heading filter sd", "heading_sd_deg", 1.0, "deg"),
     ("mean NEES / 9", "nees_nav", 1.0, "-"),
     ("mean NIS / 3", "nis", 1.0, "-"),
+    ("mean velocity NIS / 3", "nis_vel", 1.0, "-"),   # left out without GNSS velocities
 ]
 OUTAGE_ROWS = [
     ("position RMS error, GNSS aided", "aided_pos_rms_m", 100.0, "cm"),

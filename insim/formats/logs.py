@@ -11,7 +11,10 @@ table       columns (text order; the CSV header uses these names)
 IMU         ``time_s, dtheta_x_rad, dtheta_y_rad, dtheta_z_rad, dv_x_mps, dv_y_mps, dv_z_mps``:
             increments over the interval ending at ``time_s``, body forward-right-down
 GNSS        ``time_s, lat_deg, lon_deg, height_m, sd_n_m, sd_e_m, sd_d_m``: antenna position
-            and its per-epoch standard deviations (the update uses them as R)
+            and its per-epoch standard deviations (the update uses them as R); optionally
+            followed by ``vel_n_mps, vel_e_mps, vel_d_mps, sd_vn_mps, sd_ve_mps, sd_vd_mps``:
+            the antenna velocity (NED, Earth-referenced) and its sds (13 fields per line in
+            the text format; in a CSV all six named or none)
 reference   ``week, time_s, lat_deg, lon_deg, height_m, vel_n_mps, vel_e_mps, vel_d_mps,
             roll_deg, pitch_deg, heading_deg``
 =========== =====================================================================================
@@ -41,7 +44,10 @@ IMU_COLUMNS = ("time_s", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_m
 GNSS_COLUMNS = ("time_s", "lat_deg", "lon_deg", "height_m", "sd_n_m", "sd_e_m", "sd_d_m")
 REFERENCE_COLUMNS = ("week", "time_s", "lat_deg", "lon_deg", "height_m", "vel_n_mps", "vel_e_mps",
                      "vel_d_mps", "roll_deg", "pitch_deg", "heading_deg")
-TABLES = {"imu": IMU_COLUMNS, "gnss": GNSS_COLUMNS, "reference": REFERENCE_COLUMNS}
+GNSS_VEL_COLUMNS = ("vel_n_mps", "vel_e_mps", "vel_d_mps", "sd_vn_mps", "sd_ve_mps", "sd_vd_mps")
+"""The optional velocity columns of the GNSS table, after its position columns."""
+TABLES = {"imu": IMU_COLUMNS, "gnss": GNSS_COLUMNS, "gnss_vel": GNSS_COLUMNS + GNSS_VEL_COLUMNS,
+          "reference": REFERENCE_COLUMNS}
 FORMATS = ("text", "csv")
 
 
@@ -88,6 +94,8 @@ IMU_DTHETA = _columns("imu", "dtheta_x_rad", "dtheta_z_rad")
 IMU_DV = _columns("imu", "dv_x_mps", "dv_z_mps")
 GNSS_LAT_LON = _columns("gnss", "lat_deg", "lon_deg")
 GNSS_SD = _columns("gnss", "sd_n_m", "sd_d_m")
+GNSS_VEL = _columns("gnss_vel", "vel_n_mps", "vel_d_mps")
+GNSS_SD_VEL = _columns("gnss_vel", "sd_vn_mps", "sd_vd_mps")
 REF_LAT_LON = _columns("reference", "lat_deg", "lon_deg")
 REF_VEL = _columns("reference", "vel_n_mps", "vel_d_mps")
 REF_RPH = _columns("reference", "roll_deg", "heading_deg")
@@ -234,12 +242,25 @@ def read_table(path, table: str) -> np.ndarray:
     return data
 
 
+def gnss_table(path) -> str:
+    """Which GNSS table a file holds: ``"gnss_vel"`` if it has the velocity columns (a CSV
+    header naming ``vel_n_mps``, or 13 fields on the first line of a text file), else
+    ``"gnss"`` (the reader then checks every line against that table)."""
+    path = check_text_file(path, "gnss")
+    with path.open(encoding="utf-8", errors="replace") as f:
+        first = f.readline()
+    if _is_csv(path):
+        return "gnss_vel" if "vel_n_mps" in [h.strip() for h in first.split(",")] else "gnss"
+    return "gnss_vel" if len(first.split()) == len(TABLES["gnss_vel"]) else "gnss"
+
+
 def write_table(path, table: str, data: np.ndarray) -> None:
     """Write a table in the format its name implies (see :func:`read_table`)."""
     path = Path(path)
     columns = TABLES[table]
     fmt = {"imu": ["%.6f"] + ["%.15e"] * 6,
            "gnss": ["%.6f", "%.12f", "%.12f", "%.6f", "%.6f", "%.6f", "%.6f"],
+           "gnss_vel": ["%.6f", "%.12f", "%.12f", "%.6f", "%.6f", "%.6f", "%.6f"] + ["%.6f"] * 6,
            "reference": ["%d", "%.6f", "%.12f", "%.12f", "%.6f"] + ["%.9f"] * 3 + ["%.10f"] * 3}[table]
     path.parent.mkdir(parents=True, exist_ok=True)
     if _is_csv(path):
@@ -307,6 +328,7 @@ class Log:
 
     ``imu_time`` (n + 1,) s: the start of the first interval, then the end of each;
     ``dtheta``, ``dv`` (n, 3); ``gnss_time`` (g,), ``gnss_lla`` (g, 3) rad/m, ``gnss_sd`` (g, 3) m;
+    ``gnss_vel``, ``gnss_sd_vel`` (g, 3) m/s or None (a GNSS file without velocity columns);
     ``ref_time``/``ref_lla``/``ref_vel_n``/``ref_rph`` or None.
     """
 
@@ -316,6 +338,8 @@ class Log:
     gnss_time: np.ndarray
     gnss_lla: np.ndarray
     gnss_sd: np.ndarray
+    gnss_vel: np.ndarray | None = None
+    gnss_sd_vel: np.ndarray | None = None
     ref_time: np.ndarray | None = None
     ref_lla: np.ndarray | None = None
     ref_vel_n: np.ndarray | None = None
@@ -341,15 +365,20 @@ def read_log(imu_path, gnss_path, reference_path=None, start_s=None, end_s=None,
     first = int(np.argmax(keep))
     last = first + int(keep.sum())
     imu_time = t[first:last + 1]
-    g = read_table(gnss_path, "gnss")
+    g = read_table(gnss_path, gnss_table(gnss_path))
     g_t = g[:, GNSS_COLUMNS.index("time_s")]
     gk = (g_t > imu_time[0]) & (g_t <= imu_time[-1])
     g_height = g[gk, GNSS_COLUMNS.index("height_m")]
     log = Log(imu_time, imu[first:last, IMU_DTHETA], imu[first:last, IMU_DV], g_t[gk],
               np.column_stack([np.radians(g[gk, GNSS_LAT_LON]), g_height]), g[gk, GNSS_SD])
-    if np.any(log.gnss_sd <= 0):
-        k = int(np.flatnonzero(np.any(g[:, GNSS_SD] <= 0, axis=1))[0])
-        raise DataError(f"{gnss_path}:{record_line(gnss_path, k)}: standard deviations must be positive")
+    if g.shape[1] == len(TABLES["gnss_vel"]):
+        log.gnss_vel, log.gnss_sd_vel = g[gk, GNSS_VEL], g[gk, GNSS_SD_VEL]
+    for cols, what in ((GNSS_SD, "standard deviations"), (GNSS_SD_VEL, "velocity standard deviations")):
+        if cols.stop > g.shape[1]:
+            continue
+        bad = np.flatnonzero(np.any(g[:, cols] <= 0, axis=1) & gk)
+        if bad.size:
+            raise DataError(f"{gnss_path}:{record_line(gnss_path, int(bad[0]))}: {what} must be positive")
     check_positions(gnss_path, g[:, GNSS_LAT_LON][:, 0], g[:, GNSS_LAT_LON][:, 1],
                     g[:, GNSS_COLUMNS.index("height_m")], record_line(gnss_path, 0))
     if reference_path is not None:

@@ -205,16 +205,20 @@ def close_interval(nav, est, T, sums, blocks, FT, Phi, work):
 
 
 @njit(cache=True, error_model="numpy")
-def update(P, nav, est, o_lever, y, sd, z, H, R, S, res):
-    """GNSS position update: ``(z, H, R)`` of :func:`insim.navigation.measurements.gnss_position`,
-    then Joseph form (:func:`insim.navigation.kalman.joseph_update`); writes the innovation
-    ``z`` (3,), its covariance ``S`` (3, 3) and the residual ``res = z - H dx`` (3,); P in place.
-    Returns ``dx`` (n,). ``H`` (3, n) and ``R`` (3, 3) are work arrays."""
-    measurements.gnss_position(nav, est, o_lever, y, sd, z, H, R)
-    dx, S_ = kalman.joseph_update(P, H, R, z)
-    S[:, :] = S_
-    res[:] = z - H @ dx
-    return dx
+def update(P, nav, est, o_lever, blk_off, blk_q, w_m, y, sd, z, H, R):
+    """GNSS update of one epoch: ``(z, H, R)`` of the measurement model, then Joseph form
+    (:func:`insim.navigation.kalman.joseph_update`); P in place. With ``len(y) == 3`` the
+    antenna position (:func:`insim.navigation.measurements.gnss_position`), with 6 position
+    and velocity stacked (:func:`~insim.navigation.measurements.gnss_position_velocity`; ``w_m``
+    (3,) the measured angular rate of the IMU interval holding the epoch, rad/s). ``z``
+    (m,), ``H`` (m, n) and ``R`` (m, m) are written. Returns ``(dx (n,), S (m, m), residual
+    z - H dx (m,))``."""
+    if len(y) == 3:
+        measurements.gnss_position(nav, est, o_lever, y, sd, z, H, R)
+    else:
+        measurements.gnss_position_velocity(nav, est, o_lever, blk_off, blk_q, w_m, y, sd, z, H, R)
+    dx, S = kalman.joseph_update(P, H, R, z)
+    return dx, S, z - H @ dx
 
 
 @njit(cache=True, error_model="numpy")
@@ -352,8 +356,10 @@ def node_post(nodes, jn, nav, est, P, H):
 @njit(cache=True, error_model="numpy")
 def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout, nodes):
     """The run loop. ``imu = (time (n+1,), dtheta (n, 3), dv (n, 3))``, ``gnss = (time (g,),
-    lla (g, 3), sd (g, 3))``, ``blocks`` as in :func:`close_interval`, ``rec`` as in
-    :func:`record`, ``gout = (z (g, 3), S (g, 3, 3), res (g, 3))``, ``nodes`` the smoother's
+    lla (g, 3), sd (g, 3), vel (g, 3), sd_vel (g, 3))`` (velocities (0, 3) when the epochs
+    have none), ``blocks`` as in :func:`close_interval`, ``rec`` as in :func:`record`,
+    ``gout = (z, S, res, z_vel, S_vel, res_vel)`` ((g, 3), (g, 3, 3), (g, 3) each; the
+    velocity ones written only with velocities), ``nodes`` the smoother's
     store (:class:`insim.navigation.nodes.Nodes` as a tuple; zero length when not
     smoothing): a node at every update and at every epoch record whose IMU interval had no
     update (:func:`node_prior`, :func:`node_post`), with the transition since the previous
@@ -361,10 +367,10 @@ def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout, nodes
     reason, state, value, jn)``: samples done, epochs done, the divergence test that tripped,
     and the nodes made."""
     imu_t, dth_m, dv_m = imu
-    g_t, g_lla, g_sd = gnss
+    g_t, g_lla, g_sd, g_vel, g_sdv = gnss
     blk_off, blk_q, _, _ = blocks
     rec_idx = rec[0]
-    out_z, out_S, out_res = gout
+    out_z, out_S, out_res, out_zv, out_Sv, out_resv = gout
     n = P0.shape[0]
     nav, prev, P = nav0.copy(), nav0.copy(), P0.copy()
     est = np.zeros(n)
@@ -374,13 +380,17 @@ def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout, nodes
             o_lever = blk_off[b]
     est[o_lever:o_lever + 3] = lever0
     FT, Phi, w1, w2 = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    H, R = np.zeros((3, n)), np.zeros((3, 3))
+    n_g = len(g_t)
+    velocity = n_g > 0 and g_vel.shape[0] == n_g
+    m = 6 if velocity else 3
+    y, sd, z, w_m = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(3)
+    H, R = np.zeros((m, n)), np.zeros((m, m))
     C, comp, inc, sums = np.zeros((3, 3)), np.zeros((5, 3)), new_increments(), new_sums()
     compensation(est, blk_off, blk_q, comp)
     T, count, jg, jr, jf, first = 0.0, 0, 0, 0, 0, True
-    n_g, n_rec, n_samples = len(g_t), len(rec_idx), dth_m.shape[0]
+    n_rec, n_samples = len(rec_idx), dth_m.shape[0]
     smooth, jn = len(nodes[0]) > 0, 0
-    Phi_acc, H0 = np.eye(n), np.zeros((3, n))
+    Phi_acc, H0 = np.eye(n), np.zeros((m, n))
     epoch = rec[1]
     if n_rec > 0 and rec_idx[0] == 0:
         jf = record(0, jf, nav, P, est, rec)
@@ -420,15 +430,27 @@ def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout, nodes
                 break
             if smooth:
                 node_prior(nodes, jn, t_start + frac * dt, jg, nav, est, P, Phi_acc)
-            dx = update(P, nav, est, o_lever, g_lla[jg], g_sd[jg], out_z[jg], H, R, out_S[jg],
-                        out_res[jg])
+            for i in range(3):
+                y[i], sd[i] = g_lla[jg, i], g_sd[jg, i]
+                if velocity:
+                    y[3 + i], sd[3 + i] = g_vel[jg, i], g_sdv[jg, i]
+                    w_m[i] = dth_m[k, i] / dt
+            dx, S, res = update(P, nav, est, o_lever, blk_off, blk_q, w_m, y, sd, z, H, R)
+            for i in range(3):
+                out_z[jg, i], out_res[jg, i] = z[i], res[i]
+                for j in range(3):
+                    out_S[jg, i, j] = S[i, j]
+                if velocity:
+                    out_zv[jg, i], out_resv[jg, i] = z[3 + i], res[3 + i]
+                    for j in range(3):
+                        out_Sv[jg, i, j] = S[3 + i, 3 + j]
             feedback(nav, prev, est, dx)
             compensation(est, blk_off, blk_q, comp)
             if smooth:
                 node_post(nodes, jn, nav, est, P, H)
                 jn += 1
                 updated = True
-            reason, state, value = divergence(P, nav, out_z[jg])
+            reason, state, value = divergence(P, nav, z)
             if reason != REASON_NONE:
                 return STATUS_DIVERGED, k, jg, reason, state, value, jn
             jg += 1
@@ -475,6 +497,11 @@ class Solution:
     ``"diverged"`` and ``message`` says which divergence test tripped and when (as scipy's
     ``OdeResult`` does; empty when ok); ``diverged`` is ``status == "diverged"``, and
     ``n_records`` tells how many records are valid then (the first ``n_records``).
+    With GNSS velocities (:attr:`insim.base.records.GnssMeasurements.vel_n`) each epoch
+    updates position and velocity together (one 6-row update), and ``vel_innovation`` (g,
+    3) m/s, its covariance ``vel_S`` (g, 3, 3) and ``vel_residual`` (g, 3) are the velocity
+    rows (NaN without velocities; ``innovation``, ``S`` and ``residual`` are the position
+    rows, and the cross-covariance of the two is not kept).
     ``nodes`` is what a smoother needs (:class:`insim.navigation.nodes.Nodes`; ``None``
     unless :func:`run` was asked to keep it), and ``pass_name`` says which pass this is,
     ``"forward"`` or ``"smoothed"`` (:func:`insim.navigation.smoother.smooth`).
@@ -501,6 +528,9 @@ class Solution:
     message: str = ""
     nodes: Nodes | None = None
     pass_name: str = "forward"
+    vel_innovation: np.ndarray | None = None
+    vel_S: np.ndarray | None = None
+    vel_residual: np.ndarray | None = None
 
     @property
     def C_bn(self):
@@ -576,11 +606,15 @@ def run(model: FilterModel, measurements: Measurements, rate_hz: float = RECORD_
     ns, m, g, f = model.n_states, len(record_index), len(gnss_time), int(epoch.sum())
     rec = (record_index, epoch, np.full((m, NAV_SIZE), np.nan), np.full((m, 3, 3), np.nan),
            np.full((m, ns), np.nan), np.full((m, ns), np.nan), np.full((f, ns, ns), np.nan))
-    gout = (np.full((g, 3), np.nan), np.full((g, 3, 3), np.nan), np.full((g, 3), np.nan))
+    gout = tuple(np.full(shape, np.nan) for shape in [(g, 3), (g, 3, 3), (g, 3)] * 2)
+    velocity = m_.gnss.has_velocity
+    no_vel = np.zeros((0, 3))
     gnss = (gnss_time, np.ascontiguousarray(m_.gnss.lla, float),
-            np.ascontiguousarray(m_.gnss.sd_ned, float))
+            np.ascontiguousarray(m_.gnss.sd_ned, float),
+            np.ascontiguousarray(m_.gnss.vel_n, float) if velocity else no_vel,
+            np.ascontiguousarray(m_.gnss.sd_vel, float) if velocity else no_vel)
     nodes = Nodes.empty(node_count(time, gnss_time, record_index, epoch) if smoother else 0,
-                        ns)
+                        ns, 6 if velocity and g else 3)
     status, k_done, jg, reason, state, value, jn = _kernel(
         np.asarray(m_.nav0, float), np.asarray(m_.lever_arm_b, float), (time, dtheta, dv), gnss,
         (off, qid, pid, tau), qc, P0, int(cov_every), rec, gout, nodes.as_tuple())
@@ -592,8 +626,9 @@ def run(model: FilterModel, measurements: Measurements, rate_hz: float = RECORD_
     _, _, out_nav, out_Patt, out_var, out_est, out_P = rec
     return Solution(model, time[record_index], record_index, epoch, out_nav[:, NAV_LLA],
                     out_nav[:, NAV_VEL], out_nav[:, NAV_QUAT], out_Patt, out_var, out_P, out_est,
-                    gnss_time, *gout, diverged, n_valid, "diverged" if diverged else "ok",
-                    message, nodes.head(min(jn, len(nodes))) if smoother else None)
+                    gnss_time, gout[0], gout[1], gout[2], diverged, n_valid, "diverged" if diverged else "ok",
+                    message, nodes.head(min(jn, len(nodes))) if smoother else None,
+                    vel_innovation=gout[3], vel_S=gout[4], vel_residual=gout[5])
 
 
 @njit(cache=True, error_model="numpy")

@@ -32,7 +32,8 @@ class Nodes:
     update; ``est_prior``, ``est_post`` (N, n) the sensor and lever-arm estimates (zeros in
     the navigation slots) before and after; ``P_prior``, ``P_post`` (N, n, n) the covariance
     before and after; ``Phi`` (N, n, n) the transition from the previous node (at the first,
-    from the start of the run; unused); ``H`` (N, 3, n) the measurement matrix of the update.
+    from the start of the run; unused); ``H`` (N, m, n) the measurement matrix of the update
+    (m = 3 for positions, 6 for positions and velocities).
     """
 
     time: np.ndarray
@@ -47,12 +48,12 @@ class Nodes:
     H: np.ndarray
 
     @classmethod
-    def empty(cls, count: int, n: int) -> Nodes:
-        """Room for ``count`` nodes of ``n`` states (NaN-filled)."""
+    def empty(cls, count: int, n: int, m: int = 3) -> Nodes:
+        """Room for ``count`` nodes of ``n`` states and ``m`` measurement rows (NaN-filled)."""
         def a(*shape):
             return np.full((count, *shape), np.nan)
         return cls(a(), np.full(count, -1, np.int64), a(NAV_SIZE), a(n), a(n, n), a(n, n),
-                   a(NAV_SIZE), a(n), a(n, n), a(3, n))
+                   a(NAV_SIZE), a(n), a(n, n), a(m, n))
 
     def as_tuple(self) -> tuple:
         """The arrays in the order the compiled run loop takes them."""

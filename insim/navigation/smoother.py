@@ -206,13 +206,17 @@ def smooth(sol: Solution) -> Solution:
         off = ~at_node
         block[off] *= root[r[off], :, None] * root[r[off], None, :]
 
-    residual = np.full_like(sol.residual, np.nan)
     upd = np.flatnonzero(nodes.gnss >= 0)
     g = nodes.gnss[upd]
-    residual[g] = sol.innovation[g] - np.einsum("kij,kj->ki", nodes.H[upd], d_prior[upd])
+    innovation = sol.innovation if nodes.H.shape[1] == 3 else \
+        np.concatenate([sol.innovation, sol.vel_innovation], axis=1)
+    residual = np.full_like(innovation, np.nan)
+    residual[g] = innovation[g] - np.einsum("kij,kj->ki", nodes.H[upd], d_prior[upd])
+    vel_residual = residual[:, 3:] if residual.shape[1] == 6 else sol.vel_residual
     return dataclasses.replace(
         sol, lla=out_nav[:, NAV_LLA], vel_n=out_nav[:, NAV_VEL], q_bn=out_nav[:, NAV_QUAT],
-        sensor=out_est, var=var, P_att=P_att, P=P, residual=residual, pass_name="smoothed")
+        sensor=out_est, var=var, P_att=P_att, P=P, residual=residual[:, :3],
+        vel_residual=vel_residual, pass_name="smoothed")
 
 
 __all__ = ["smooth"]

@@ -1,10 +1,14 @@
-"""GNSS antenna-position measurements: epochs, lever arm, white and correlated noise, outages.
+"""GNSS antenna measurements: epochs, lever arm, white and correlated noise, outages, and
+optionally velocity.
 
 The antenna sits at ``lever_arm_b`` (body FRD, m) from the IMU. A measurement at epoch t is
 the true antenna position plus white noise (sd per NED axis) plus an optional first-order
 Gauss-Markov error per axis (exact discretisation between epochs). Epochs run from
 ``start + offset_s`` every ``1/rate_hz`` and need not fall on IMU samples; epochs inside any
-outage window are dropped.
+outage window are dropped. With ``velocity`` each epoch also carries the true antenna
+velocity (Earth-referenced, NED: the IMU's plus ``C_bn (omega_eb_b x l)``) plus white noise
+of ``sd_vel_ned`` per axis, drawn after the position errors so that the positions of a run
+are the same with and without velocities (common random numbers).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 from ..base import earth
 from ..base.records import GnssMeasurements
 from ..base.rotations import euler_to_dcm
+from .trajectory import body_rates
 
 
 def _finite(x) -> bool:
@@ -31,7 +36,7 @@ def _sequence(x, n: int) -> bool:
     return isinstance(x, Sequence | np.ndarray) and not isinstance(x, str) and len(x) == n
 
 
-def _triple(name: str, values, positive: bool, top: float) -> tuple:
+def _triple(name: str, values, positive: bool, top: float, unit: str = "m") -> tuple:
     """Three finite, non-negative (or positive) numbers of at most ``top`` as a float tuple,
     else ValueError."""
     if not _sequence(values, 3):
@@ -41,12 +46,14 @@ def _triple(name: str, values, positive: bool, top: float) -> tuple:
             raise ValueError(f"`{name}[{i}]` must be finite and {'positive' if positive else 'non-negative'}"
                              f", got {v}")
         if v > top:
-            raise ValueError(f"`{name}[{i}]` must be at most {top:g} m, got {v}")
+            raise ValueError(f"`{name}[{i}]` must be at most {top:g} {unit}, got {v}")
     return tuple(float(v) for v in values)
 
 
 MAX_SD_M = 1000.0
 """Largest accepted measurement sd (white or Gauss-Markov), m: beyond any GNSS solution."""
+MAX_SD_VEL_MPS = 10.0
+"""Largest accepted velocity sd, m/s: beyond any receiver's Doppler velocity."""
 MAX_LEVER_ARM_M = 100.0
 """Largest accepted lever-arm component, m (larger than any aircraft)."""
 MAX_TIME_S = 1e6
@@ -74,6 +81,8 @@ class GnssSpec:
     lever_arm_b: tuple = (0.0, 0.0, -1.0)
     outages: list = field(default_factory=list)  # [(start_s, end_s), ...] relative to start
     offset_s: float = 0.0
+    velocity: bool = False
+    sd_vel_ned: tuple = (0.02, 0.02, 0.04)
 
     def __post_init__(self):
         if not _finite(self.rate_hz) or not (self.rate_hz == 0 or 0.1 <= self.rate_hz <= 20):
@@ -107,6 +116,11 @@ class GnssSpec:
             raise ValueError(f"`offset_s` must be finite and non-negative, got {self.offset_s}")
         if self.offset_s > MAX_OFFSET_S:
             raise ValueError(f"`offset_s` must be at most {MAX_OFFSET_S:g} s, got {self.offset_s}")
+        if not isinstance(self.velocity, bool | np.bool_):
+            raise ValueError(f"`velocity` must be true or false, got {self.velocity!r}")
+        self.velocity = bool(self.velocity)
+        self.sd_vel_ned = _triple("sd_vel_ned", self.sd_vel_ned, positive=True, top=MAX_SD_VEL_MPS,
+                                  unit="m/s")
 
 
 def epochs(spec: GnssSpec, t0: float, t1: float) -> np.ndarray:
@@ -127,15 +141,28 @@ def antenna_lla(lla, rph, lever_arm_b) -> np.ndarray:
     return lla + d_n * earth.ned_to_lla_matrix(lla)
 
 
+def antenna_velocity(m, lever_arm_b) -> np.ndarray:
+    """Antenna velocity (n, 3) NED m/s of a Motion (n rows) and a lever arm (3,):
+    ``v_n + C_bn (omega_eb_b x l)`` with ``omega_eb_b = omega_ib_b - C_nb omega_ie_n``."""
+    omega_ib, _ = body_rates(m)
+    C = euler_to_dcm(m.rph)
+    omega_eb = omega_ib - np.einsum("kji,kj->ki", C, earth.earth_rate_n(m.lla[:, 0]))
+    return m.vel_n + np.einsum("kij,kj->ki", C, np.cross(omega_eb, np.asarray(lever_arm_b, float)))
+
+
 def simulate(trajectory, spec: GnssSpec, rng: np.random.Generator, lever_arm_b=None,
              t0=None, t1=None) -> GnssMeasurements:
-    """Noisy antenna positions along a trajectory (``motion(t)`` gives the truth)."""
+    """Noisy antenna positions (and velocities with ``spec.velocity``) along a trajectory
+    (``motion(t)`` gives the truth)."""
     t0 = trajectory.start_time if t0 is None else t0
     t1 = trajectory.end_time if t1 is None else t1
     t = epochs(spec, t0, t1)
     sd = np.broadcast_to(np.asarray(spec.sd_ned, float), (len(t), 3)).copy()
+    sd_vel = np.broadcast_to(np.asarray(spec.sd_vel_ned, float), (len(t), 3)).copy() \
+        if spec.velocity else None
     if len(t) == 0:
-        return GnssMeasurements(t, np.zeros((0, 3)), sd)
+        return GnssMeasurements(t, np.zeros((0, 3)), sd, None if sd_vel is None else np.zeros((0, 3)),
+                                sd_vel)
     m = trajectory.motion(t)
     lever = spec.lever_arm_b if lever_arm_b is None else lever_arm_b
     lla = antenna_lla(m.lla, m.rph, lever)
@@ -149,4 +176,7 @@ def simulate(trajectory, spec: GnssSpec, rng: np.random.Generator, lever_arm_b=N
         for k in range(1, len(t)):
             x[k] = a[k] * x[k - 1] + np.sqrt(1 - a[k] ** 2) * w[k]
         err += x
-    return GnssMeasurements(t, lla + err * earth.ned_to_lla_matrix(m.lla), sd)
+    vel = None
+    if sd_vel is not None:
+        vel = antenna_velocity(m, lever) + rng.standard_normal((len(t), 3)) * sd_vel
+    return GnssMeasurements(t, lla + err * earth.ned_to_lla_matrix(m.lla), sd, vel, sd_vel)

@@ -26,6 +26,10 @@ What a replay does with the log's GNSS epochs (:func:`replay_gnss`), in this ord
 3. ``sd_ned`` (given: ``gnss.sd_n_m`` / ``sd_e_m`` / ``sd_d_m``) replaces the file's
    standard deviation of each axis given (None: the file's), then ``sd_scale`` multiplies
    all three: the filter's R is ``diag((sd_scale * sd)^2)``.
+4. Velocities (a GNSS file with velocity columns, :mod:`insim.formats.logs`): ``velocity``
+   None uses them when the file has them, True requires them (a file without is an error
+   naming it), False leaves them out; ``sd_vel`` (given: ``gnss.sd_vel_n_mps`` / ...)
+   replaces their sds per axis as ``sd_ned`` does, and ``sd_scale`` multiplies them too.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ from ..base.records import (
 )
 from ..base.rotations import dcm_to_euler, euler_to_dcm, quat_to_dcm, wrap_angle
 from ..formats.logs import (
+    GNSS_VEL_COLUMNS,
     HEIGHT_RANGE_M,
     DataError,
     Log,
@@ -58,7 +63,7 @@ from ..formats.logs import (
     write_scenario_yaml,
     write_table,
 )
-from .gnss import MAX_LEVER_ARM_M, MAX_SD_M
+from .gnss import MAX_LEVER_ARM_M, MAX_SD_M, MAX_SD_VEL_MPS
 from .gnss import MAX_TIME_S as MAX_OUTAGE_S
 from .scenario import Reference, Scenario
 from .trajectory import Truth
@@ -143,6 +148,8 @@ class ReplaySpec:
     sd_scale: float = 1.0
     sd_ned: tuple = (None, None, None)
     gnss_rate_hz: float | None = None
+    velocity: bool | None = None
+    sd_vel: tuple = (None, None, None)
 
     def __post_init__(self):
         for name in ("imu", "gnss"):
@@ -190,6 +197,17 @@ class ReplaySpec:
             if v is not None and not (_finite(v) and 0 < v <= MAX_SD_M):
                 raise ValueError(f"`sd_ned[{i}]` must lie in (0, {MAX_SD_M:g}] m (or None), got {v!r}")
         object.__setattr__(self, "sd_ned", tuple(None if v is None else float(v) for v in sd))
+        if self.velocity is not None and not isinstance(self.velocity, bool | np.bool_):
+            raise ValueError(f"`velocity` must be true, false or None, got {self.velocity!r}")
+        sdv = self.sd_vel
+        if isinstance(sdv, str) or not isinstance(sdv, Sequence | np.ndarray) or len(sdv) != 3:
+            raise ValueError(f"`sd_vel` must be three standard deviations (N, E, D; m/s; None: the "
+                             f"file's), got {sdv!r}")
+        for i, v in enumerate(sdv):
+            if v is not None and not (_finite(v) and 0 < v <= MAX_SD_VEL_MPS):
+                raise ValueError(f"`sd_vel[{i}]` must lie in (0, {MAX_SD_VEL_MPS:g}] m/s (or None), "
+                                 f"got {v!r}")
+        object.__setattr__(self, "sd_vel", tuple(None if v is None else float(v) for v in sdv))
         rate = self.gnss_rate_hz
         if rate is not None:
             if not (_finite(rate) and 0 < rate <= MAX_GNSS_RATE_HZ):
@@ -284,7 +302,19 @@ def replay_gnss(spec: ReplaySpec, log: Log) -> GnssMeasurements:
         if v is not None:
             sd[:, i] = v
     sd *= spec.sd_scale
-    return GnssMeasurements(np.array(t[keep], float), np.array(log.gnss_lla[keep], float), sd)
+    vel = sd_vel = None
+    if spec.velocity is True and log.gnss_vel is None:
+        raise DataError(f"{spec.gnss}: `gnss.velocity` is true but the file has no velocity columns "
+                        f"({', '.join(GNSS_VEL_COLUMNS)})")
+    if spec.velocity is not False and log.gnss_vel is not None and log.gnss_sd_vel is not None:
+        vel = np.array(log.gnss_vel[keep], float)
+        sd_vel = np.array(log.gnss_sd_vel[keep], float)
+        for i, v in enumerate(spec.sd_vel):
+            if v is not None:
+                sd_vel[:, i] = v
+        sd_vel *= spec.sd_scale
+    return GnssMeasurements(np.array(t[keep], float), np.array(log.gnss_lla[keep], float), sd,
+                            vel, sd_vel)
 
 
 @functools.lru_cache(maxsize=2)
@@ -327,7 +357,8 @@ def replay_scenario(spec: ReplaySpec, rate_hz: float | None = None):
 def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 10.0,
                     imu_datasheet: dict | None = None, init_sd: dict | None = None,
                     lever_arm_sd_m: float | None = None) -> dict[str, Path]:
-    """Write a simulated scenario as a log: IMU increments, GNSS positions with their sds,
+    """Write a simulated scenario as a log: IMU increments, GNSS positions with their sds
+    (and velocities with theirs, when the scenario has them),
     the truth as a reference trajectory (at ``reference_rate_hz``, on IMU samples), and
     ``scenario.yaml`` with the sensor spec (``imu_datasheet``), the lever arm and its sd, the
     filter's initial state ``init`` at ``init_time_s`` and its initial-error sds ``init_sd``
@@ -342,8 +373,10 @@ def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 1
     paths = {k: out_dir / f"{k}{ext}" for k in ("imu", "gnss", "reference")}
     write_table(paths["imu"], "imu", np.column_stack([m.time[1:], m.dtheta, m.dv]))
     g = m.gnss
-    write_table(paths["gnss"], "gnss",
-                np.column_stack([g.time, np.degrees(g.lla[:, :2]), g.lla[:, 2], g.sd_ned]))
+    columns = [g.time, np.degrees(g.lla[:, :2]), g.lla[:, 2], g.sd_ned]
+    if g.has_velocity:
+        columns += [g.vel_n, g.sd_vel]
+    write_table(paths["gnss"], "gnss_vel" if g.has_velocity else "gnss", np.column_stack(columns))
     dt = m.dt
     step = max(1, int(round(1.0 / (reference_rate_hz * dt))))
     idx = np.arange(0, len(m.time), step)

@@ -8,3 +8,5 @@
 #   outages: []                     # [[start_s, end_s], ...] from the start of the flight
 #   offset_s: 0                     # epoch offset; epochs need not fall on IMU samples
 #   sd_scale: 1                     # replays only: multiplies the sigmas the filter uses
+#   velocity: null                  # true: antenna velocities too (replay: null uses a file's velocity columns)
+#   sd_vel_n_mps: 0.02, sd_vel_e_mps: 0.02, sd_vel_d_mps: 0.04   # their sds (Doppler velocity; also R)
