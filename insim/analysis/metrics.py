@@ -15,9 +15,11 @@ References
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy import stats
 
 from ..base import earth
@@ -165,35 +167,55 @@ def errors(solution, scenario) -> Errors:
     return Errors(solution.time, nav, np.where(valid[:, None], drph, np.nan), state, valid)
 
 
-NEES_CHUNK = 4096
-"""Records per block of :func:`nees` (bounded memory on long records)."""
-
-
 def nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """NEES ``e^T P^-1 e`` (m,) for errors (m, k) and covariances (m, k, k) by Cholesky,
-    :data:`NEES_CHUNK` records at a time.
+    """NEES ``e^T P^-1 e`` (m,) for errors (m, k) and covariances (m, k, k) (any strides,
+    e.g. a block view of the stored P): per record the Cholesky factor ``P = L L^T`` and
+    ``|L^-1 e|^2`` by forward substitution, compiled, with no temporaries.
 
-    NaN where P is not positive definite (e.g. a zero initial covariance at t = 0)."""
-    if len(err) > NEES_CHUNK:
-        return np.concatenate([_nees(err[s:s + NEES_CHUNK], P[s:s + NEES_CHUNK])
-                               for s in range(0, len(err), NEES_CHUNK)])
-    return _nees(err, P)
+    NaN where P is not positive definite (e.g. a zero initial covariance at t = 0) or the
+    error is not finite."""
+    err = np.asarray(err, float)
+    P = np.asarray(P, float)
+    if err.ndim != 2 or P.shape != (*err.shape, err.shape[1]):
+        raise ValueError(f"`err` (m, k) and `P` (m, k, k) must match, got {err.shape} and {P.shape}")
+    out = np.empty(len(err))
+    _nees_kernel(err, P, out)
+    return out
 
 
-def _nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
-    try:
-        L = np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        out = np.full(len(err), np.nan)
-        for i in range(len(err)):
-            try:
-                Li = np.linalg.cholesky(P[i])
-            except np.linalg.LinAlgError:
-                continue
-            out[i] = np.sum(np.linalg.solve(Li, err[i]) ** 2)
-        return out
-    y = np.linalg.solve(L, err[..., None])[..., 0]
-    return np.sum(y**2, axis=-1)
+@njit(cache=True)
+def _nees_kernel(err, P, out):
+    """The kernel of :func:`nees` (Cholesky-Banachiewicz, row by row)."""
+    m, k = err.shape
+    L = np.empty((k, k))
+    y = np.empty(k)
+    for r in range(m):
+        ok = True
+        for i in range(k):
+            for j in range(i + 1):
+                s = P[r, i, j]
+                for q in range(j):
+                    s -= L[i, q] * L[j, q]
+                if i == j:
+                    if not s > 0.0:      # also false for NaN
+                        ok = False
+                        break
+                    L[i, i] = math.sqrt(s)
+                else:
+                    L[i, j] = s / L[j, j]
+            if not ok:
+                break
+        if not ok:
+            out[r] = np.nan
+            continue
+        acc = 0.0
+        for i in range(k):
+            s = err[r, i]
+            for q in range(i):
+                s -= L[i, q] * y[q]
+            y[i] = s / L[i, i]
+            acc += y[i] * y[i]
+        out[r] = acc
 
 
 def nav_nees(solution, err: Errors) -> np.ndarray:

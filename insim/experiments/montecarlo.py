@@ -201,9 +201,11 @@ def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict:
     else:
         sc = scenario.build(spec.scenario, spec.seed, run, rate_hz=spec.rate_hz)
     out = {}
+    ref = sc.reference   # its records are those of spec.rate_hz: computed once per run
+    records = dict(record_index=ref.index, epoch=ref.epoch) if ref.epoch is not None else {}
     for name in models:
         sol = nav_filter.run(spec.models[name], sc.measurements, rate_hz=spec.rate_hz,
-                             cov_every=spec.cov_every, smoother=spec.smoother)
+                             cov_every=spec.cov_every, smoother=spec.smoother, **records)
         out[name] = _scored(spec, sol, sc, name, run, full)
         if spec.smoother:
             out[name]["smoothed"] = _scored(spec, smoother.smooth(sol), sc, name, run, full)

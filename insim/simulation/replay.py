@@ -336,7 +336,7 @@ def replay_scenario(spec: ReplaySpec, rate_hz: float | None = None):
         meas = replay_gnss(spec, log)
     except GnssOptionError as e:
         raise DataError(f"{spec.gnss}: {e}") from None
-    index = None if rate_hz is None else record_indices(t, meas.time, rate_hz)[0]
+    index, epoch = (None, None) if rate_hz is None else record_indices(t, meas.time, rate_hz)
     at = t if index is None else t[index]
     truth = None
     if log.ref_time is not None:
@@ -351,7 +351,7 @@ def replay_scenario(spec: ReplaySpec, rate_hz: float | None = None):
         raise DataError(f"{spec.imu}: the initial state needs `data.reference` or `data.init`")
     return Scenario(None, 0, 0, Measurements(log.imu_time, log.dtheta, log.dv, meas,
                                              np.asarray(spec.lever_arm_b, float), nav0),
-                    Reference(truth, index=index))
+                    Reference(truth, index=index, epoch=epoch))
 
 
 def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 10.0,

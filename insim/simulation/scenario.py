@@ -72,7 +72,9 @@ class Reference:
     reference) at the IMU samples ``index`` (k,) (None: at every sample); ``imu_errors``
     the true sensor errors (None for a log), held at the intervals their ``rows`` say;
     ``lever_arm_b`` (3,) the true lever arm (None for a log); ``init_error`` (9,) the true
-    initial navigation errors (None for a log).
+    initial navigation errors (None for a log). Built at a record rate, ``index`` are the
+    records of :func:`insim.base.records.record_indices` and ``epoch`` (k,) their epoch mask,
+    so a filter run at that rate can take both instead of computing them again.
     """
 
     truth: Truth | None = None
@@ -80,6 +82,7 @@ class Reference:
     lever_arm_b: np.ndarray | None = None
     init_error: np.ndarray | None = None
     index: np.ndarray | None = None
+    epoch: np.ndarray | None = None
 
     def rows(self, index) -> np.ndarray:
         """Rows of ``truth`` at IMU sample indices ``index``; ValueError if one is not held."""
@@ -191,11 +194,11 @@ def build(spec: ScenarioSpec, seed: int, run: int, rate_hz: float | None = None)
     lever = nominal + r_init.standard_normal(3) * spec.lever_arm_sd
     meas = gnss.simulate(trajectory, spec.gnss, r_gnss, lever_arm_b=lever,
                          t0=time[0], t1=time[-1])
-    index = None if rate_hz is None else record_indices(time, meas.time, rate_hz)[0]
+    index, epoch = (None, None) if rate_hz is None else record_indices(time, meas.time, rate_hz)
     keep = None if index is None else np.unique(np.maximum(index - 1, 0))
     dtheta, dv, errors = imu.simulate(exact.dtheta, exact.dv, spec.imu, exact.dt, r_imu, keep=keep)
     truth = truth_at(trajectory, time, np.arange(len(time)) if index is None else index)
     init_error = r_init.standard_normal(9) * np.asarray(spec.nav_sd, float)
     nav0 = perturb_nav(truth.lla[0], truth.vel_n[0], euler_to_dcm(truth.rph[0]), init_error)
     return Scenario(spec, seed, run, Measurements(time, dtheta, dv, meas, nominal, nav0),
-                    Reference(truth, errors, lever, init_error, index))
+                    Reference(truth, errors, lever, init_error, index, epoch))
