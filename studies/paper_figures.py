@@ -14,7 +14,8 @@ compare.csv, nees.csv, figures/ with models overlaid), plus
   with the paired comparisons below it;
 * ``figures/paper/``: one figure per model and quantity as in the paper (Fig. 1 flight;
   innovations, residuals, position and attitude errors with sigmas, estimated versus true gyro
-  drift and accelerometer bias, filter sigmas: Figs. 2-21), for run 0.
+  drift and accelerometer bias, estimated scale factors, filter sigmas: Figs. 2-21), for run
+  0, each in its model's colour.
 """
 
 from __future__ import annotations
@@ -43,9 +44,10 @@ def task(spec, cfg, out_dir: Path) -> None:
                                                          "pitch_rms_deg", "heading_rms_deg"))), "\n"]
     (out_dir / "accuracy.md").write_text("\n".join(text))
     if spec.figures:
-        plots.study_figures(spec, tables, out_dir / "figures")
-        plots.model_figures(tables["results"], 0, list(spec.models), out_dir / "figures" / "paper",
-                            per_model=True)
+        jobs = plots.study_figure_jobs(spec, tables, out_dir / "figures")
+        jobs += plots.model_figure_jobs(tables["results"], 0, list(spec.models),
+                                        out_dir / "figures" / "paper", per_model=True)
+        plots.draw(jobs, plots.figure_workers(spec))
     print(report.console_summary(spec, tables, out_dir))
 
 

@@ -129,3 +129,177 @@ def test_results_without_a_track_give_no_flight_figure(spec, stored, tmp_path):
         result["series"].pop("track_lla", None)
     written = plots.study_figures(dataclasses.replace(spec, figure_runs=0), tables, tmp_path)
     assert {p.name for p in written} == {"nees.png", "distributions.png"}
+
+
+# --- the figures themselves -------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def drawn(spec, stored):
+    """Every figure study_figures and the per-model paper figures draw, by name, unsaved."""
+    tables = montecarlo.tables(spec, stored)
+    figs: dict[str, object] = {}
+
+    def keep(fig, path, pdf=True):
+        figs[f"{path.parent.name}/{path.name}"] = fig
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(plots.study, "save", keep)
+    try:
+        plots.study_figures(spec, tables, stored / "fig")
+        plots.model_figures(tables["results"], 0, list(spec.models), stored / "paper",
+                            per_model=True)
+    finally:
+        mp.undo()
+    return tables, figs
+
+
+def _line_colors(ax):
+    from matplotlib.colors import to_hex
+
+    return {to_hex(line.get_color()) for line in ax.lines if len(line.get_xdata()) > 2}
+
+
+def test_each_model_has_its_colour_in_every_figure(drawn):
+    """One colour per model, the same in the overlaid, the side-by-side and the per-model
+    (paper) figures; m6, m12 and m15 are told apart (the paper figures were all blue)."""
+    from matplotlib.colors import to_hex
+
+    _, figs = drawn
+    colors = {m: plots.model_color(m) for m in ("m6", "m12", "m15")}
+    assert len(set(colors.values())) == 3
+    for m, c in colors.items():
+        for name in ("position_error", "gyro_drift", "innovations"):
+            paper = figs[f"paper/{name}_{m}"]
+            assert _line_colors(paper.axes[0]) <= {c, "#000000"} and c in _line_colors(paper.axes[0])
+    nees = figs["fig/nees"]
+    assert [_line_colors(a) for a in nees.axes] == [{c} for c in colors.values()]
+    boxes = [to_hex(p.get_facecolor()) for p in figs["fig/distributions"].axes[0].patches]
+    assert boxes == list(colors.values())
+    assert plots.model_color("m18") == plots.model_color("m18 smoothed") not in colors.values()
+
+
+def test_side_by_side_figures_show_every_model(drawn):
+    """m12 no longer hides under m15: the error and estimate figures give each model its own
+    column (3 rows x 3 models), each panel with its model's line and its sigma envelopes
+    (+-1 and +-3: two filled bands) and the share of samples inside +-3 sigma."""
+    _, figs = drawn
+    for name in ("position_error", "velocity_error", "attitude_error", "gyro_drift", "accel_bias"):
+        fig = figs[f"fig/{name}_models"]
+        axes = [a for a in fig.axes if a.get_title() or a.get_ylabel() or a.lines]
+        assert len(axes) == 9, name
+        for k, a in enumerate(axes):
+            m = ("m6", "m12", "m15")[k % 3]
+            assert plots.model_color(m) in _line_colors(a)
+            bands = [c for c in a.collections if c.get_gid() != "turns"]
+            assert len(bands) == 2, (name, k)
+            assert any("inside +-3 sigma" in t.get_text() for t in a.texts)
+    # the scale factors exist for m12 and m15 only, on the named body axes
+    fig = figs["fig/gyro_scale_models"]
+    assert [a.get_title() for a in fig.axes[:2]] == ["m12", "m15"] and len(fig.axes) == 6
+    assert fig.axes[0].get_ylabel().startswith("x (forward)")
+
+
+def test_innovations_are_normalised_with_their_distribution(drawn):
+    """The innovation figure draws innovation / sqrt(S) (dots, not a line) and a histogram
+    per model against N(0, 1); a consistent m15 has a sample sd within 0.8-1.2 (about 230
+    white samples per axis: the standard error of the sd is about 0.05, the bound is > 4 of
+    them)."""
+    tables, figs = drawn
+    s = tables["results"][("m15", 0)]["series"]
+    fig = figs["fig/innovations_models"]
+    a = fig.axes[2]  # north, m15
+    dots = [line for line in a.lines if line.get_marker() == "."]
+    np.testing.assert_allclose(dots[0].get_ydata(), s["innovation"][:, 0] / s["innovation_sd"][:, 0])
+    hist = fig.axes[3]
+    assert any(line.get_label() == "N(0, 1)" for line in hist.lines)
+    legend = [t.get_text() for t in hist.get_legend().get_texts()]
+    sd = float(next(t for t in legend if t.startswith("m15")).split("sd ")[1])
+    assert 0.8 < sd < 1.2
+
+
+def test_nees_band_per_model_run_count():
+    """Each model's panel shades the band of its own run count: models with 20 and 7 kept
+    runs get different bands, each labelled with its count."""
+    import pandas as pd
+
+    t = np.arange(0.0, 50.0)
+    rows = []
+    for model, n, lo, hi in (("m6", 7, 0.6, 1.6), ("m12", 20, 0.75, 1.3)):
+        rows.append(pd.DataFrame({"model": model, "pass": "forward", "t_s": t, "anees_nav": 1.0,
+                                  "lo95": lo, "hi95": hi, "n_runs": n}))
+    fig = plots.nees_figure(pd.concat(rows, ignore_index=True))
+    for a, (n, lo, hi) in zip(fig.axes, ((7, 0.6, 1.6), (20, 0.75, 1.3)), strict=True):
+        band = [c for c in a.collections if "band" in str(c.get_label())]
+        assert len(band) == 1 and f"of {n} runs" in band[0].get_label()
+        y = band[0].get_paths()[0].vertices[:, 1]
+        np.testing.assert_allclose([y.min(), y.max()], [lo, hi])
+
+
+def test_distributions_compare_close_models():
+    """Top row on a log axis; bottom row the paired per-run difference to m12 in %, where a
+    0.1 % difference of m15 is resolved next to m6's +150 %."""
+    import pandas as pd
+
+    seeds = np.arange(6)
+    base = 0.03 + 0.001 * seeds
+    runs = pd.concat([pd.DataFrame({"model": m, "pass": "forward", "seed": seeds,
+                                    "pos_rms_m": base * f, "diverged": False})
+                      for m, f in (("m6", 2.5), ("m12", 1.0), ("m15", 0.999))])
+    fig = plots.distribution_figure(runs, {"pos_rms_m": "position RMS [m]"})
+    top, bottom = fig.axes
+    assert top.get_yscale() == "log" and bottom.get_yscale() == "symlog"
+    pts = [line.get_ydata() for line in bottom.lines if line.get_marker() == "."]
+    np.testing.assert_allclose(pts[0], 150.0)
+    np.testing.assert_allclose(pts[1], -0.1, atol=1e-9)
+
+
+def test_turns_from_the_track_and_the_flight_figure():
+    """A straight leg, a 180 deg turn at 3 deg/s (60 s) and a straight leg: one turn span
+    within 2 s of the truth; the flight figure has no height panel (one axis and its
+    colour bar), a start marker and the outage drawn over the track."""
+    from insim.base import earth
+
+    t = np.arange(0.0, 241.0)
+    v, w = 60.0, np.radians(3.0)
+    head = np.where(t < 90, 0.0, np.where(t < 150, (t - 90) * w, np.pi))
+    ned = np.zeros((len(t), 3))
+    vn, ve = v * np.cos(head), v * np.sin(head)
+    ned[1:, 0], ned[1:, 1] = np.cumsum(vn[:-1]), np.cumsum(ve[:-1])
+    lla0 = np.array([np.radians(48.0), np.radians(11.0), 1000.0])
+    lla = np.array([earth.ned_to_lla(p, lla0) for p in ned]) if hasattr(earth, "ned_to_lla") \
+        else np.c_[lla0[0] + ned[:, 0] / 6.37e6, lla0[1] + ned[:, 1] / (6.37e6 * np.cos(lla0[0])),
+                   np.full(len(t), 1000.0)]
+    turns = plots.turn_spans(t, lla)
+    assert turns.shape == (1, 2)
+    np.testing.assert_allclose(turns[0], [90.0, 150.0], atol=2.0)
+    fig = plots.trajectory_figure(t, lla, gaps=[[100.0, 130.0]])
+    assert len(fig.axes) == 2  # the track and its colour bar
+    labels = [line.get_label() for line in fig.axes[0].lines]
+    assert {"start", "end", "GNSS outage"} <= set(labels)
+
+
+def test_thinning_keeps_extremes_and_breaks():
+    rng = np.random.default_rng(1)
+    t = np.arange(100_000.0)
+    y = rng.standard_normal(len(t))
+    y[5_000:5_200] = np.nan
+    tt, yy = plots.thin(t, y, bins=500)
+    assert len(tt) <= 1000 and np.all(np.diff(tt) > 0)
+    assert np.nanmax(yy) == np.nanmax(y) and np.nanmin(yy) == np.nanmin(y)
+    assert np.isnan(yy).any()
+    tb, lo, hi = plots.thin_band(t, -np.abs(y), np.abs(y), bins=500)
+    assert np.nanmax(hi) == np.nanmax(np.abs(y)) and tb[0] == t[0] and tb[-1] == t[-1]
+
+
+def test_zero_test_shows_its_closure_not_km_sigmas():
+    """A free-inertial run: the error figure leaves out an envelope of km around errors of
+    mm (and says how large it is); the closure figure writes the final 3-D error."""
+    t = np.linspace(0.0, 3600.0, 3601)
+    err = np.zeros((len(t), 9))
+    err[:, 2] = -1.9e-3 * (t / 3600) ** 3
+    sd = np.broadcast_to(1e4 * (t[:, None] / 3600 + 1e-3), (len(t), 3))
+    fig = plots.per_model_figure(t, {"m6": err[:, :3]}, "[m]", "x", sigma={"m6": sd})
+    a = fig.axes[2]
+    assert not [c for c in a.collections if c.get_gid() != "turns"]
+    assert any("not drawn" in x.get_text() for x in a.texts)
+    fig = plots.closure_figure(t, {"m6": err}, {"m6": np.zeros((len(t), 3))}, "closure")
+    assert any("end 1.9 mm" in x.get_text() for x in fig.axes[0].texts)

@@ -1,0 +1,384 @@
+"""The standard figures of a Monte Carlo study, drawn from its stored results and tables.
+
+:func:`study_figures` writes the flight, the run-averaged NEES with each model's chi-square
+band, the distributions of the per-run errors, and per figure run :func:`model_figures` (and
+with the smoother :func:`passes_figures`). Nothing is recomputed: the figures draw what the
+runner stored (:func:`insim.experiments.montecarlo._series`).
+"""
+
+from __future__ import annotations
+
+import os
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ...base import units
+from ...navigation.error_state import POS, VEL
+from ..config import workers
+from ..report import label, labels
+from .flight import stored_track, trajectory_figure
+from .panels import closure_figure, normalised_figure, per_model_figure, sigma_figure
+from .style import (
+    FRD,
+    NED,
+    RPH,
+    figure_grid,
+    inside,
+    model_color,
+    save,
+    shade_spans,
+    thin,
+    thin_band,
+    turn_spans,
+)
+
+DIST_METRICS = {"pos_rms_m": "position RMS [m]", "vel_rms_mps": "velocity RMS [m/s]",
+                "roll_rms_deg": "roll RMS [deg]", "heading_rms_deg": "heading RMS [deg]",
+                "nees_nav": "mean NEES / 9"}
+ERROR_FIGURES = ("position_error", "velocity_error", "attitude_error")
+"""The per-run figures of errors against truth (not drawn for a log without reference)."""
+SENSOR_FIGURES = {  # figure name: (quantity, unit label, scale from SI, what)
+    "gyro_drift": ("gyro_bias", "[deg/h]", 1 / units.DEG_PER_H, "gyro drift"),
+    "accel_bias": ("accel_bias", "[micro-g]", 1 / units.MICRO_G, "accelerometer bias"),
+    "gyro_scale": ("gyro_scale", "[ppm]", 1 / units.PPM, "gyro scale factor error"),
+    "accel_scale": ("accel_scale", "[ppm]", 1 / units.PPM, "accelerometer scale factor error"),
+}
+"""The per-run figures of the sensor-error estimates (body axes, FRD) against their truth."""
+
+
+def study_turns(results: dict) -> np.ndarray:
+    """The turns of the flight the study's stored track carries ((k, 2) s; none without)."""
+    track = stored_track(results)
+    return np.zeros((0, 2)) if track is None else turn_spans(*track)
+
+
+def nees_figure(nees_df, title="Run-averaged NEES / 9 (ideal 1) with each model's 95 % "
+                "chi-square band",
+                gaps=None, turns=None, skip_s: float = 0.0) -> Figure:
+    """ANEES per epoch, one panel per model (its passes together, the smoothed one dashed),
+    each with the two-sided 95 % chi-square band of its own number of runs and the share of
+    epochs after ``skip_s`` inside it; ``gaps`` and ``turns`` (k, 2) s shaded."""
+    nees_df = nees_df.assign(_label=labels(nees_df))
+    models = list(dict.fromkeys(nees_df["model"]))
+    fig, ax = figure_grid(len(models), 1, height=1.9, width=7.0, sharey=True)
+    for k, model in enumerate(models):
+        a = ax[k, 0]
+        shade_spans(a, gaps, turns, label=k == 0)
+        c = model_color(model)
+        bands = set()
+        for name, g in nees_df[nees_df["model"] == model].groupby("_label", sort=False):
+            smoothed = "pass" in g and g["pass"].iloc[0] == "smoothed"
+            t = g["t_s"].to_numpy(float)
+            key = tuple(np.unique(g["n_runs"].to_numpy(int)))
+            if key not in bands:
+                bands.add(key)
+                runs = ", ".join(str(n) for n in key)
+                a.fill_between(t, g["lo95"].to_numpy(float), g["hi95"].to_numpy(float),
+                               color=c, alpha=0.2, lw=0, step="mid",
+                               label=f"95 % band of {runs} run{'s' if key != (1,) else ''}")
+            a.semilogy(t, g["anees_nav"].to_numpy(float), lw=0.7, color=c, label=name,
+                       ls="--" if smoothed else "-")
+            w = t >= skip_s
+            v, lo, hi = (g[col].to_numpy(float)[w] for col in ("anees_nav", "lo95", "hi95"))
+            ok = np.isfinite(v)
+            share = 100.0 * np.mean((v[ok] >= lo[ok]) & (v[ok] <= hi[ok])) if ok.any() else np.nan
+            a.text(0.01, 0.95 - 0.14 * (len(bands) > 1 and smoothed),
+                   f"{name}: {share:.0f} % of epochs after {skip_s:g} s inside", fontsize=7,
+                   transform=a.transAxes, va="top", bbox=dict(fc="w", ec="none", alpha=0.7, pad=1))
+        a.axhline(1.0, color="k", lw=0.6)
+        if skip_s > 0:
+            a.axvline(skip_s, color="0.4", lw=0.6, ls=":", label="scoring starts" if k == 0 else None)
+        a.set_ylabel("ANEES")
+        a.legend(loc="upper right", fontsize=7, ncol=3)
+    ax[0, 0].set_title(title, fontsize=9)
+    ax[-1, 0].set_xlabel("time [s]")
+    return fig
+
+
+def _jitter(n: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-0.18, 0.18, n)
+
+
+def distribution_figure(runs, metrics_units: dict, title="Errors over the Monte Carlo runs",
+                        reference: str | None = None) -> Figure:
+    """Per metric (columns): box plots per model (and pass) with every run as a dot, on a log
+    axis (top); with two or more models, the paired per-run difference to ``reference``
+    (default m12, else the first) in per cent (bottom, symmetric-log axis, linear within
+    +-1 %), where models that agree to a per cent (m12, m15) can be told apart even when
+    another model (m6) is several times worse."""
+    runs = runs.assign(_label=labels(runs))
+    names = list(dict.fromkeys(runs["_label"]))
+    ok = runs[~runs["diverged"].astype(bool)]
+    ref = reference or ("m12" if "m12" in names else names[0])
+    others = [n for n in names if n != ref]
+    nrows = 2 if others else 1
+    fig, ax = figure_grid(nrows, len(metrics_units), height=2.6,
+                          width=2.3 * len(metrics_units), sharex=False)
+    for i, (col, ylabel) in enumerate(metrics_units.items()):
+        a = ax[0, i]
+        data = [ok.loc[ok["_label"] == n, col].to_numpy(float) for n in names]
+        positive = all(len(d) and np.all(d > 0) for d in data)
+        bp = a.boxplot(data, patch_artist=True, widths=0.6, showfliers=False)
+        for j, (patch, d) in enumerate(zip(bp["boxes"], data, strict=True)):
+            c = model_color(names[j])
+            patch.set_facecolor(c)
+            patch.set_alpha(0.35)
+            a.plot(j + 1 + _jitter(len(d), j), d, ".", ms=3, color=c)
+        for med in bp["medians"]:
+            med.set_color("k")
+        if positive:
+            a.set_yscale("log")
+        a.set_xticks(range(1, len(names) + 1), names)
+        a.set_ylabel(ylabel)
+        if not others:
+            continue
+        b = ax[1, i]
+        base = ok[ok["_label"] == ref].set_index("seed")[col]
+        rel = []
+        for n in others:
+            other = ok[ok["_label"] == n].set_index("seed")[col]
+            common = base.index.intersection(other.index)
+            rel.append(100.0 * (other[common].to_numpy(float) / base[common].to_numpy(float) - 1))
+        bq = b.boxplot(rel, patch_artist=True, widths=0.6, showfliers=False)
+        for j, (patch, d) in enumerate(zip(bq["boxes"], rel, strict=True)):
+            c = model_color(others[j])
+            patch.set_facecolor(c)
+            patch.set_alpha(0.35)
+            b.plot(j + 1 + _jitter(len(d), 10 + j), d, ".", ms=3, color=c)
+        for med in bq["medians"]:
+            med.set_color("k")
+        b.axhline(0.0, color=model_color(ref), lw=1.0)
+        b.set_yscale("symlog", linthresh=1.0)
+        b.set_xticks(range(1, len(others) + 1), others)
+        b.set_ylabel(f"paired, relative to {ref} [%]")
+    fig.suptitle(title + f" ({ok['seed'].nunique()} runs)", fontsize=10)
+    return fig
+
+
+def model_figures(results: dict, run: int, models, out_dir: Path, per_model: bool = False) -> list[Path]:
+    """:func:`model_figure_jobs` drawn here, one after the other; returns the PNG paths."""
+    return draw(model_figure_jobs(results, run, models, out_dir, per_model))
+
+
+def model_figure_jobs(results: dict, run: int, models, out_dir: Path,
+                      per_model: bool = False) -> list[Job]:
+    """Per-epoch figures of one run (paper Figs. 2-21), as jobs (:func:`draw`): normalised
+    innovations with their distribution, residuals, position, velocity and attitude errors
+    with +-1 and +-3 sigma envelopes (a column per model), filter sds overlaid and relative
+    to m12, the estimates of gyro drift, accelerometer bias and scale factors (body axes)
+    with their sigmas against the truth, and for a run without any GNSS update its
+    free-inertial closure. Models side by side (``<name>_models``), or one figure per model
+    (``<name>_<model>``)."""
+    groups = [[m] for m in models] if per_model else [list(models)]
+    turns = study_turns(results)
+    jobs: list[Job] = []
+    for group in groups:
+        res = {m: results[(m, run)]["series"] for m in group if (m, run) in results}
+        if not res or not all("nav_err" in s for s in res.values()):
+            continue
+        tag = group[0] if per_model else "models"
+        first = next(iter(res.values()))
+        t = first["rec_t_s"] if "rec_t_s" in first else first["t_s"]
+        tg = first["gnss_t_s"]
+        gaps = first.get("gaps")
+        if not len(tg):  # one gap over the whole run: say so once, keep the turns visible
+            gaps = None
+            note_gnss = ", no GNSS: free-inertial"
+        else:
+            note_gnss = ""
+        truth_known = all(np.isfinite(s["nav_err"]).any() for s in res.values())
+        note = note_gnss + ("" if truth_known else
+                            " - no reference trajectory: no errors against truth")
+        where = dict(gaps=gaps, turns=turns)
+        figures: list[tuple[str, partial]] = []
+        if len(tg):
+            figures.append(("innovations", partial(
+                normalised_figure,
+                tg, {m: s["innovation"] / s["innovation_sd"] for m, s in res.items()},
+                f"GNSS innovations normalised by their predicted sd (run {run}){note}", **where)))
+            figures.append(("residuals", partial(
+                normalised_figure,
+                tg, {m: s["residual"] for m, s in res.items()},
+                f"Post-update GNSS residuals (run {run}){note}", ylabel="[cm]", normal=False,
+                scale=100.0, **where)))
+        if truth_known:
+            for name, what, err, sd, ylabel, lab, scale in (
+                    ("position_error", "Position", "nav_err", "sigma", "[m]", NED, 1.0),
+                    ("velocity_error", "Velocity", "nav_err", "sigma", "[m/s]", NED, 1.0),
+                    ("attitude_error", "Attitude", "rph_err", "rph_sigma", "[deg]", RPH,
+                     1 / units.DEG)):
+                cols = POS if name == "position_error" else VEL if name == "velocity_error" \
+                    else slice(0, 3)
+                figures.append((name, partial(
+                    per_model_figure,
+                    t, {m: s[err][:, cols] for m, s in res.items()}, ylabel,
+                    f"{what} error against truth, +-1 and +-3 sigma shaded (run {run}{note})",
+                    sigma={m: s[sd][:, cols] for m, s in res.items()}, labels=lab, scale=scale,
+                    **where)))
+            if not len(tg):
+                figures.append(("closure", partial(
+                    closure_figure,
+                    t, {m: s["nav_err"] for m, s in res.items()},
+                    {m: s["rph_err"] for m, s in res.items()},
+                    f"Free-inertial closure: errors against truth (run {run}, no GNSS update)",
+                    gaps=gaps)))
+        figures += [
+            ("position_sigma", partial(sigma_figure, t, {m: s["sigma"][:, POS] for m, s in res.items()},
+                                       "[m]", f"Filter sd of position (run {run}{note})", **where)),
+            ("attitude_sigma", partial(sigma_figure, t, {m: s["rph_sigma"] for m, s in res.items()},
+                                       "[deg]", f"Filter sd of attitude (run {run}{note})",
+                                       labels=RPH, scale=1 / units.DEG, **where))]
+        for name, (q, ylabel, scale, what) in SENSOR_FIGURES.items():
+            have = {m: s for m, s in res.items() if f"est_{q}" in s}
+            if not have:
+                continue
+            truth = {m: s[f"true_{q}"] for m, s in have.items() if f"true_{q}" in s}
+            figures.append((name, partial(
+                    per_model_figure,
+                t, {m: s[f"est_{q}"] for m, s in have.items()}, ylabel,
+                f"Estimated {what} with +-1 and +-3 sigma" + (" against the truth (black)"
+                                                              if truth else "") + f" (run {run}{note})",
+                sigma={m: s[f"sd_{q}"] for m, s in have.items() if f"sd_{q}" in s},
+                truth=truth or None, labels=FRD, scale=scale, sharey=False, estimate=True,
+                **where)))
+        jobs += [partial(_saved, make, Path(out_dir) / f"{name}_{tag}") for name, make in figures]
+    return jobs
+
+
+def study_figures(spec, tables: dict, out_dir: Path, n_jobs: int | None = None) -> list[Path]:
+    """The standard figures of a study into ``out_dir``, from its tables and stored results
+    (``tables["results"]``, as :func:`insim.experiments.montecarlo.tables` returns them);
+    returns the PNG paths.
+
+    Nothing is recomputed: results stored without a track (by an older version) give no
+    flight figure and no turn shading, and runs stored without figure series give no
+    per-epoch figures. The figures are drawn by ``n_jobs`` processes (default
+    :func:`figure_workers`; :func:`draw`).
+    """
+    jobs = study_figure_jobs(spec, tables, out_dir)
+    return draw(jobs, figure_workers(spec) if n_jobs is None else n_jobs)
+
+
+def figure_workers(spec) -> int:
+    """How many processes draw a study's figures: its workers (``n_jobs``, capped at the
+    cores) with the loky backend, at most :data:`FIGURE_WORKERS`; 1 with another backend."""
+    if getattr(spec, "backend", "loky") != "loky":
+        return 1
+    n = workers(getattr(spec, "n_jobs", 1), None)
+    cores = os.cpu_count() or 1
+    return min(FIGURE_WORKERS, cores if n < 1 else n)   # n_jobs=-1: all cores
+
+
+def study_figure_jobs(spec, tables: dict, out_dir: Path) -> list[Job]:
+    """The jobs (:func:`draw`) of :func:`study_figures`."""
+    out_dir = Path(out_dir)
+    jobs: list[Job] = []
+    results = tables["results"]
+    first = min(results, key=lambda k: k[1], default=None)
+    gaps = None if first is None else results[first]["series"].get("gaps")
+    turns = study_turns(results)
+    track = stored_track(results)
+    if track is not None:
+        jobs.append(partial(_saved, partial(trajectory_figure, *track, gaps=gaps),
+                            out_dir / "trajectory"))
+    if len(tables["nees"]) and tables["nees"]["anees_nav"].notna().any():
+        jobs.append(partial(_saved, partial(nees_figure, tables["nees"], gaps=gaps, turns=turns,
+                                            skip_s=float(getattr(spec, "skip_s", 0.0))),
+                            out_dir / "nees"))
+    if spec.seeds > 1:
+        jobs.append(partial(_saved, partial(distribution_figure, tables["runs"], DIST_METRICS),
+                            out_dir / "distributions"))
+    for run in range(min(spec.figure_runs, spec.seeds)):
+        jobs += model_figure_jobs(results, run, list(spec.models), out_dir)
+        if "smoothed" in tables:
+            jobs += model_figure_jobs(tables["smoothed"], run, list(spec.models), out_dir / "smoothed")
+            jobs += passes_figure_jobs(results, tables["smoothed"], run, list(spec.models), out_dir)
+    return jobs
+
+
+Job = partial
+"""A figure job: called, it draws one figure, saves it and returns its PNG path in a list."""
+FIGURE_WORKERS = 4
+"""Most processes that draw a study's figures (a figure takes about 1 s to draw and save)."""
+
+
+def _saved(make, path: Path) -> list[Path]:
+    """Draw ``make()``, save it as ``path`` (PNG and PDF), return ``[path.png]``."""
+    save(make(), path)
+    return [Path(path).with_suffix(".png")]
+
+
+def draw(jobs: list[Job], n_jobs: int = 1) -> list[Path]:
+    """Run figure jobs, in ``n_jobs`` processes (joblib's loky backend, whose workers a
+    study's runs leave warm) when more than one; the written PNG paths in the jobs' order.
+    Each job carries only the arrays of its own figure, so handing it over is cheap; the
+    figures are the same however they are drawn (the rendering is deterministic)."""
+    if n_jobs <= 1 or len(jobs) < 2:
+        return [p for job in jobs for p in job()]
+    from joblib import Parallel, delayed
+
+    out = Parallel(n_jobs=min(n_jobs, len(jobs)), backend="loky")(delayed(job)() for job in jobs)
+    return [p for paths in out for p in paths]
+
+
+def passes_figure(forward: dict, smoothed: dict, model: str, run: int, color: str | None = None,
+                  turns=None) -> Figure:
+    """Forward against smoothed for one model and run: the errors against truth (position and
+    velocity as 3-D norms, roll, pitch, heading), each over its +-1 sigma band (shaded; the
+    norm's band is the RSS of the three sigmas) with the share of samples inside +-3 sigma,
+    GNSS gaps and ``turns`` shaded. ``color``: the forward pass's (default the model's)."""
+    color = color or model_color(model)
+    t = forward["rec_t_s"]
+    gaps = forward.get("gaps")
+
+    def norm(key, cols):
+        return lambda s: np.linalg.norm(s[key][:, cols], axis=1)
+
+    def column(key, i):
+        return lambda s: s[key][:, i]
+
+    panels = [("position [m]", norm("nav_err", POS), norm("sigma", POS), 1.0, True),
+              ("velocity [m/s]", norm("nav_err", VEL), norm("sigma", VEL), 1.0, True)]
+    for i, name in enumerate(RPH):
+        panels.append((f"{name} [deg]", column("rph_err", i), column("rph_sigma", i),
+                       1 / units.DEG, False))
+    fig, ax = figure_grid(len(panels), 1, height=1.7)
+    for k, (ylabel, err, sig, scale, is_norm) in enumerate(panels):
+        a = ax[k, 0]
+        shade_spans(a, gaps, turns, label=k == 0)
+        for pass_, s, c in (("forward", forward, color), ("smoothed", smoothed, "k")):
+            e, sd = err(s) * scale, sig(s) * scale
+            a.fill_between(*thin_band(t, 0 * sd if is_norm else -sd, sd), color=c, alpha=0.15,
+                           lw=0)
+            share = "" if is_norm else f", {inside(e, sd):.0f} % in 3 sigma"
+            a.plot(*thin(t, e), lw=0.6, color=c,
+                   label=f"{label(model, pass_)} (error, +-1 sigma{share})")
+        a.set_ylabel(ylabel)
+        a.legend(loc="upper right", fontsize=6, ncol=3)
+    ax[-1, 0].set_xlabel("time [s]")
+    ax[0, 0].set_title(f"{model}: forward against smoothed (run {run})")
+    return fig
+
+
+def passes_figures(forward: dict, smoothed: dict, run: int, models, out_dir: Path) -> list[Path]:
+    """:func:`passes_figure` of each model's run ``run`` (those stored with figure series
+    and a truth) as ``passes_<model>``; returns the PNG paths."""
+    return draw(passes_figure_jobs(forward, smoothed, run, models, out_dir))
+
+
+def passes_figure_jobs(forward: dict, smoothed: dict, run: int, models, out_dir: Path) -> list[Job]:
+    """The jobs (:func:`draw`) of :func:`passes_figures`."""
+    jobs: list[Job] = []
+    turns = study_turns(forward)
+    for m in models:
+        fw, sm = forward.get((m, run)), smoothed.get((m, run))
+        if fw is None or sm is None or "nav_err" not in fw["series"]:
+            continue
+        if not np.isfinite(fw["series"]["nav_err"]).any():
+            continue
+        jobs.append(partial(_saved, partial(passes_figure, fw["series"], sm["series"], m, run,
+                                            turns=turns), Path(out_dir) / f"passes_{m}"))
+    return jobs

@@ -1,0 +1,253 @@
+"""The house style of every figure: the figure factory, one colour per model, axis names,
+the shading of GNSS gaps and turns, sigma envelopes, and the thinning of long series.
+
+Colours belong to the model's name, not to its position in a list, so a model has the same
+colour in every figure of every study (:func:`model_color`). Long series (a 1 h flight has
+36 000 records at 10 Hz) are thinned before drawing to the minimum and maximum of each of
+about :data:`THIN_BINS` time bins (:func:`thin`), which keeps every excursion a reader can
+see at print resolution and keeps the rendering fast.
+"""
+
+from __future__ import annotations
+
+import zlib
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ...base import earth
+
+MODEL_COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
+"""The palette; the paper models m6, m12 and m15 take its first three colours."""
+FIXED_COLORS = {"m6": MODEL_COLORS[0], "m12": MODEL_COLORS[1], "m15": MODEL_COLORS[2]}
+STYLE: dict[str, Any] = {"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}
+GAP_COLOR = "0.88"
+"""Shade of the GNSS gaps (free-inertial spans) on every time axis."""
+TURN_COLOR = "#f6ecd2"
+"""Shade of the turns between survey strips on every time axis."""
+NED = ("north", "east", "down")
+RPH = ("roll", "pitch", "heading")
+FRD = ("x (forward)", "y (right)", "z (down)")
+"""The body axes, forward-right-down, for every sensor quantity."""
+THIN_BINS = 1200
+"""Time bins of a thinned line across a full-width (7 inch, 1050 pixel) panel."""
+PANEL_BINS = 600
+"""Time bins of a thinned line in a panel of a multi-column figure (about 3 inches)."""
+
+
+def model_color(name: str) -> str:
+    """The colour of model ``name`` in every figure: m6, m12 and m15 fixed, any other model
+    one of the remaining palette colours chosen by a checksum of its name (stable across
+    runs and figures; a smoothed pass is drawn in its model's colour)."""
+    base = str(name).split(" ")[0]
+    if base in FIXED_COLORS:
+        return FIXED_COLORS[base]
+    rest = MODEL_COLORS[len(FIXED_COLORS):]
+    return rest[zlib.crc32(base.encode()) % len(rest)]
+
+
+def new_figure(width: float, height: float) -> Figure:
+    """An empty figure of ``width`` x ``height`` inches in the house style (constrained
+    layout), for layouts :func:`figure_grid` does not make."""
+    import matplotlib
+
+    with matplotlib.rc_context(cast(Any, STYLE)):  # the stubs type rc keys as literals
+        return Figure(figsize=(width, height), layout="constrained")
+
+
+def style_axes(ax) -> None:
+    """The house style of one axis: light grid, small tick labels, at most 6 major ticks on
+    x and 5 on y (ticks, grid lines and their labels are most of a figure's drawing)."""
+    from matplotlib.ticker import MaxNLocator
+
+    ax.grid(True, alpha=0.3)
+    ax.tick_params(labelsize=8)
+    ax.xaxis.set_major_locator(MaxNLocator(6))
+    ax.yaxis.set_major_locator(MaxNLocator(5))
+
+
+def figure_grid(nrows=1, ncols=1, height=2.2, width=7.0, sharex=True, sharey=False):
+    """A new figure with a grid of axes in the house style: ``(fig, axes (nrows, ncols))``.
+
+    ``height`` is per row, ``width`` for the whole figure (inches).
+    """
+    import matplotlib
+
+    with matplotlib.rc_context(STYLE):
+        fig = Figure(figsize=(width, height * nrows), layout="constrained")
+        axes = fig.subplots(nrows, ncols, sharex=sharex, sharey=sharey, squeeze=False)
+    for ax in axes.ravel():
+        style_axes(ax)
+    return fig, axes
+
+
+def save(fig: Figure, path: Path, pdf: bool = True) -> None:
+    """Write ``fig`` as ``path``.png (150 dpi) and, with ``pdf``, ``path``.pdf.
+
+    The layout is solved once, for the PNG; the PDF keeps it (sizes are in inches, so the
+    layout does not depend on the resolution), which saves the second solve.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path.with_suffix(".png"), dpi=150)
+    if pdf:
+        engine = fig.get_layout_engine()
+        fig.set_layout_engine("none")
+        fig.savefig(path.with_suffix(".pdf"))
+        fig.set_layout_engine(engine)
+
+
+def _shade(ax, spans, color, name, label) -> None:
+    for i, (a, b) in enumerate(np.asarray(spans, float).reshape(-1, 2)):
+        ax.axvspan(a, b, color=color, zorder=0, lw=0, label=name if (label and i == 0) else None)
+
+
+def shade_gaps(ax, gaps, label: bool = True) -> None:
+    """Shade the GNSS gaps ``gaps`` (k, 2) (s, same time axis) on an axis; the first one is
+    labelled "GNSS outage" for the legend when ``label``."""
+    _shade(ax, gaps if gaps is not None else [], GAP_COLOR, "GNSS outage", label)
+
+
+def shade_turns(ax, turns, label: bool = True) -> None:
+    """Shade the turns ``turns`` (k, 2) (s, same time axis) as one collection over the full
+    height of the axis (a 1 h survey has 18 turns: one artist, not 18), labelled "turn"
+    for the legend when ``label``."""
+    from matplotlib.collections import PolyCollection
+
+    spans = np.asarray(turns if turns is not None else [], float).reshape(-1, 2)
+    if not len(spans):
+        return
+    boxes = [[(a, 0.0), (b, 0.0), (b, 1.0), (a, 1.0)] for a, b in spans]
+    ax.add_collection(PolyCollection(boxes, facecolors=TURN_COLOR, edgecolors="none", zorder=0,
+                                     transform=ax.get_xaxis_transform(), gid="turns",
+                                     label="turn" if label else None), autolim=False)
+
+
+def shade_spans(ax, gaps=None, turns=None, label: bool = True) -> None:
+    """Shade turns and GNSS gaps on a time axis (gaps drawn over turns)."""
+    shade_turns(ax, turns, label)
+    shade_gaps(ax, gaps, label)
+
+
+def turn_spans(t: np.ndarray, lla: np.ndarray, rate_deg_s: float = 1.0,
+               min_s: float = 10.0) -> np.ndarray:
+    """The turns of a flown track: ``(k, 2)`` spans (s, the track's time axis) in which the
+    course over ground changes faster than ``rate_deg_s``, merged across breaks shorter than
+    ``min_s`` (a procedure turn reverses its sense half way) and kept when longer than
+    ``min_s``.
+
+    ``t`` (n,) s and ``lla`` (n, 3) rad/rad/m at about 1 Hz (the stored flight track). A
+    coordinated turn of the survey flights turns at several deg/s, a strip at none.
+    """
+    t = np.asarray(t, float)
+    if len(t) < 3:
+        return np.zeros((0, 2))
+    ned = earth.lla_difference_ned(lla, lla[0])
+    course = np.unwrap(np.arctan2(np.diff(ned[:, 1]), np.diff(ned[:, 0])))
+    tm = 0.5 * (t[1:] + t[:-1])
+    rate = np.abs(np.diff(course)) / np.maximum(np.diff(tm), 1e-9)
+    fast = np.r_[False, rate > np.radians(rate_deg_s), False]
+    edges = np.flatnonzero(np.diff(fast.astype(int)))
+    spans = [[tm[a], tm[b]] for a, b in edges.reshape(-1, 2)]
+    merged: list[list[float]] = []
+    for a, b in spans:
+        if merged and a - merged[-1][1] < min_s:
+            merged[-1][1] = b
+        else:
+            merged.append([a, b])
+    out = np.array([s for s in merged if s[1] - s[0] >= min_s], float)
+    return out.reshape(-1, 2)
+
+
+def break_at_gaps(t: np.ndarray, y: np.ndarray, gaps) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` with a NaN row inserted inside each gap that holds no sample of ``t``, so a
+    line through samples that exist only outside gaps (innovations, residuals) shows the gap
+    as a gap; series recorded through the gaps (errors, sigmas) are left whole."""
+    gaps = np.asarray(gaps, float).reshape(-1, 2)
+    t = np.asarray(t, float)
+    if not len(gaps) or not len(t):
+        return t, y
+    a, b = gaps[:, 0], gaps[:, 1]
+    empty = np.searchsorted(t, a, side="right") == np.searchsorted(t, b, side="left")
+    mid = gaps[empty].mean(axis=1)
+    at = np.searchsorted(t, mid)
+    t2 = np.insert(np.asarray(t, float), at, mid)
+    y2 = np.insert(np.asarray(y, float), at, np.nan, axis=0)
+    return t2, y2
+
+
+def _bins(n: int, bins: int) -> tuple[int, int]:
+    width = -(-n // bins)
+    return width, -(-n // width)
+
+
+def thin(t: np.ndarray, y: np.ndarray, bins: int = THIN_BINS) -> tuple[np.ndarray, np.ndarray]:
+    """A line ``(t, y)`` (n,) reduced to the smallest and the largest sample of each of
+    ``bins`` consecutive bins, in time order: drawn at figure size it is the line itself.
+    NaN samples (breaks) survive in bins that hold nothing else; short lines are returned
+    as they are."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    if len(t) <= 2 * bins:
+        return t, y
+    width, nb = _bins(len(t), bins)
+    pad = nb * width - len(t)
+    yy = np.r_[y, np.full(pad, np.nan)].reshape(nb, width)
+    finite = np.isfinite(yy)
+    lo = np.argmin(np.where(finite, yy, np.inf), axis=1)
+    hi = np.argmax(np.where(finite, yy, -np.inf), axis=1)
+    base = np.arange(nb) * width
+    idx = np.sort(np.c_[base + np.minimum(lo, hi), base + np.maximum(lo, hi)], axis=1).ravel()
+    idx = np.unique(np.minimum(idx, len(t) - 1))
+    return t[idx], y[idx]
+
+
+def thin_band(t: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+              bins: int = THIN_BINS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A band ``lo <= y <= hi`` reduced to ``bins`` bins: the smallest ``lo`` and the largest
+    ``hi`` of each bin at the bin's first and last time, so the thinned band covers the
+    whole band."""
+    t, lo, hi = (np.asarray(v, float) for v in (t, lo, hi))
+    if len(t) <= 2 * bins:
+        return t, lo, hi
+    width, nb = _bins(len(t), bins)
+    pad = nb * width - len(t)
+
+    def blocks(v, fill):
+        return np.r_[v, np.full(pad, fill)].reshape(nb, width)
+
+    lb, hb = blocks(lo, np.inf), blocks(hi, -np.inf)
+    lmin = np.where(np.isnan(lb), np.inf, lb).min(axis=1)
+    hmax = np.where(np.isnan(hb), -np.inf, hb).max(axis=1)
+    lmin[~np.isfinite(lmin)] = np.nan  # a bin of NaN only stays a break
+    hmax[~np.isfinite(hmax)] = np.nan
+    first = t[::width]
+    last = np.r_[t[width - 1::width], t[-1]][:nb]
+    tt = np.c_[first, last].ravel()
+    return tt, np.repeat(lmin, 2), np.repeat(hmax, 2)
+
+
+def envelope(ax, t, center, sd, color, scale: float = 1.0, label: bool = False,
+             three: bool = True, bins: int = THIN_BINS) -> None:
+    """Shade ``center`` +- 1 sd (darker) and, with ``three``, +- 3 sd (lighter) in ``color``.
+
+    ``center`` (n,) or a scalar (0 for errors), ``sd`` (n,), both multiplied by ``scale``;
+    the band is thinned to ``bins`` bins (:func:`thin_band`).
+    """
+    t = np.asarray(t, float)
+    c = np.broadcast_to(np.asarray(center, float) * scale, t.shape)
+    s = np.asarray(sd, float) * scale
+    for k, alpha, name in ((3, 0.12, "+-3 sigma"), (1, 0.25, "+-1 sigma")):
+        if k == 3 and not three:
+            continue
+        tt, lo, hi = thin_band(t, c - k * s, c + k * s, bins)
+        ax.fill_between(tt, lo, hi, color=color, alpha=alpha, lw=0,
+                        label=name if label else None)
+
+
+def inside(err, sd, k: float = 3.0) -> float:
+    """Fraction (%) of the finite samples with ``|err| <= k sd`` (NaN without any)."""
+    err, sd = np.asarray(err, float), np.asarray(sd, float)
+    ok = np.isfinite(err) & np.isfinite(sd)
+    return float(100.0 * np.mean(np.abs(err[ok]) <= k * sd[ok])) if ok.any() else np.nan
