@@ -454,9 +454,13 @@ def _experiment(spec, cfg, out_dir: Path):
         return
     tables = montecarlo.run_study(spec, out_dir)
     if spec.figures:
-        from . import plots
+        from . import plots, progress
 
-        plots.study_figures(spec, tables, out_dir / "figures")
+        jobs = plots.study_figure_jobs(spec, tables, out_dir / "figures")
+        n = plots.figure_workers(spec)
+        progress.phase(f"drawing {len(jobs)} figures into {out_dir / 'figures'} "
+                       f"({n} process{'es' if n > 1 else ''})", spec.progress)
+        plots.draw(jobs, n)
     print(report.console_summary(spec, tables, out_dir))
 
 

@@ -78,7 +78,7 @@ from ..navigation import ekf as nav_filter
 from ..navigation import smoother
 from ..navigation.error_state import N_NAV, QUANTITIES
 from ..simulation import scenario
-from . import rundir
+from . import progress, rundir
 from .rundir import RunDirError, RunDirLock
 from .study import StudySpec, fingerprint
 
@@ -461,11 +461,11 @@ def execute(spec: StudySpec, out_dir: Path, note: Note | None = _stderr_note,
     result written so far intact: each is written atomically.
     """
     from joblib import Parallel, delayed
-    from tqdm.auto import tqdm
 
     todo = missing(spec, out_dir, note, redo)
     if not todo:
         return 0
+    progress.compile_note(spec.progress)
     fps = {m: fingerprint(spec, m) for m in spec.models}
     tasks = [(run, models) for run, models in sorted(todo.items())]
     with _backend(spec) as backend:
@@ -474,15 +474,11 @@ def execute(spec: StudySpec, out_dir: Path, note: Note | None = _stderr_note,
                        return_as="generator")
         gen = par(delayed(run_task)(spec, run, models, run < spec.figure_runs)
                   for run, models in tasks)
-        bar = tqdm(total=len(tasks), desc=f"{spec.name}: runs", unit="run",
-                   disable=not spec.progress or None, leave=False)
-        try:
+        with progress.Progress(len(tasks), spec.name, "run", spec.progress) as bar:
             for (run, _), result in zip(tasks, gen, strict=True):
                 for name, res in result.items():
                     save_result(run_path(out_dir, name, run), res, fps[name])
                 bar.update(1)
-        finally:
-            bar.close()
     return len(tasks)
 
 
