@@ -117,3 +117,25 @@ def test_a_scenario_with_a_bad_initial_sd_is_refused(sd_export, tmp_path):
     bad.write_text(text)
     with pytest.raises(logs.DataError, match=r"`init_sd.pos_sd_m` must be a finite non-negative"):
         logs.read_scenario_yaml(bad)
+
+
+def test_a_replay_of_the_whole_scenario_scores_what_the_direct_run_scored(mems_export, tmp_path):
+    """The export records the study's metrics.skip_s (0 here); a replay of the whole
+    scenario takes it, a given metrics.skip_s wins, and a replay of a window
+    (data.start_s / data.end_s) keeps the replay's own default (0), since the recorded
+    skip need not fit the window. A scenario.yaml with a negative skip is refused."""
+    meta = logs.read_scenario_yaml(mems_export / "scenario.yaml")
+    assert meta["skip_s"] == 0.0
+    text = (mems_export / "scenario.yaml").read_text().replace("skip_s: 0.0", "skip_s: 60.0")
+    (tmp_path / "scenario.yaml").write_text(text)
+    for path in meta["files"].values():   # the yaml names them beside itself
+        (tmp_path / Path(path).name).symlink_to(path)
+    scen = f"data.scenario={tmp_path / 'scenario.yaml'}"
+    assert cli.compose_spec(["experiment=replay", scen]).skip_s == 60.0
+    assert cli.compose_spec(["experiment=replay", scen, "metrics.skip_s=30"]).skip_s == 30.0
+    t0 = meta["init_time_s"]
+    window = cli.compose_spec(["experiment=replay", scen, f"data.start_s={t0 + 20}"])
+    assert window.skip_s == 0.0
+    (tmp_path / "bad.yaml").write_text(text.replace("skip_s: 60.0", "skip_s: -1.0"))
+    with pytest.raises(logs.DataError, match=r"`skip_s` must be a finite non-negative"):
+        logs.read_scenario_yaml(tmp_path / "bad.yaml")

@@ -448,7 +448,8 @@ def _experiment(spec, cfg, out_dir: Path):
         sc = scenario.build(spec.scenario, spec.seed, e["run"])
         paths = replay.export_scenario(sc, out_dir, e["format"], e["reference_rate_hz"],
                                          spec.imu_datasheet, init_sd=spec.config.get("init"),
-                                         lever_arm_sd_m=spec.config["gnss"]["lever_arm_sd_m"])
+                                         lever_arm_sd_m=spec.config["gnss"]["lever_arm_sd_m"],
+                                         skip_s=spec.skip_s)
         print(f"insim export: run {e['run']} of seed {spec.seed} -> "
               + ", ".join(str(p) for p in paths.values()))
         return

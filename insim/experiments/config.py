@@ -310,6 +310,9 @@ def _recorded_defaults(c: DictConfig, given: list[str]) -> list[str]:
                      f"({', '.join(sorted(init_given)[:3])}), not the recorded ones")
     if "lever_arm_sd_m" in meta and not groups.key_in("gnss.lever_arm_sd_m", given):
         c.gnss.lever_arm_sd_m = meta["lever_arm_sd_m"]
+    whole = c.data.start_s is None and c.data.end_s is None
+    if "skip_s" in meta and whole and not groups.key_in("metrics.skip_s", given):
+        c.metrics.skip_s = meta["skip_s"]   # the whole scenario: score what the direct run scored
     return notes
 
 

@@ -398,7 +398,7 @@ INIT_SD_KEYS = ("pos_sd_m", "vel_sd_mps", "roll_pitch_sd_deg", "heading_sd_deg")
 """The filter's initial-error sds of a scenario.yaml's ``init_sd`` (the ``init`` group)."""
 
 SCENARIO_KEYS = ("imu_rate_hz", "lever_arm_m", "true_lever_arm_m", "lever_arm_sd_m", "init",
-                 "init_time_s", "init_sd", "imu", "files", "seed", "run")
+                 "init_time_s", "init_sd", "skip_s", "imu", "files", "seed", "run")
 """The keys of a scenario.yaml (:func:`read_scenario_yaml`); ``files``, ``imu_rate_hz`` and
 ``lever_arm_m`` are required. Time convention: an IMU row's ``time_s`` ends the interval of
 its increments, and ``init`` is the state at ``init_time_s``, the start of the first row's
@@ -456,8 +456,8 @@ def _check_scenario(meta) -> None:
                                  f"{', '.join(INIT_SD_KEYS)}")
             if not _number(v) or v < 0:
                 raise ValueError(f"`init_sd.{k}` must be a finite non-negative number, got {v!r}")
-    for k in ("lever_arm_sd_m", "init_time_s"):
-        if k in meta and (not _number(meta[k]) or (k == "lever_arm_sd_m" and meta[k] < 0)):
+    for k in ("lever_arm_sd_m", "init_time_s", "skip_s"):
+        if k in meta and (not _number(meta[k]) or (k != "init_time_s" and meta[k] < 0)):
             raise ValueError(f"`{k}` must be a finite{' non-negative' if k != 'init_time_s' else ''} "
                              f"number, got {meta[k]!r}")
     if not isinstance(meta.get("imu", {}), dict):

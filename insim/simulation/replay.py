@@ -356,13 +356,16 @@ def replay_scenario(spec: ReplaySpec, rate_hz: float | None = None):
 
 def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 10.0,
                     imu_datasheet: dict | None = None, init_sd: dict | None = None,
-                    lever_arm_sd_m: float | None = None) -> dict[str, Path]:
+                    lever_arm_sd_m: float | None = None,
+                    skip_s: float | None = None) -> dict[str, Path]:
     """Write a simulated scenario as a log: IMU increments, GNSS positions with their sds
     (and velocities with theirs, when the scenario has them),
     the truth as a reference trajectory (at ``reference_rate_hz``, on IMU samples), and
     ``scenario.yaml`` with the sensor spec (``imu_datasheet``), the lever arm and its sd, the
     filter's initial state ``init`` at ``init_time_s`` and its initial-error sds ``init_sd``
-    (the ``init`` group's keys), which a replay of the scenario takes as its defaults.
+    (the ``init`` group's keys) and the scoring window's start ``skip_s`` (``metrics.skip_s``),
+    which a replay of the scenario takes as its defaults, so that it scores what the direct
+    run scores.
 
     Time convention: an IMU row's ``time_s`` is the end of the interval of its increments; the
     initial state is at the start of the first row's interval, ``init_time_s`` = the first
@@ -406,6 +409,8 @@ def export_scenario(sc, out_dir, fmt: str = "text", reference_rate_hz: float = 1
         meta["init_sd"] = {k: float(v) for k, v in init_sd.items()}
     if lever_arm_sd_m is not None:
         meta["lever_arm_sd_m"] = float(lever_arm_sd_m)
+    if skip_s is not None:
+        meta["skip_s"] = float(skip_s)
     paths["scenario"] = out_dir / "scenario.yaml"
     write_scenario_yaml(paths["scenario"], meta,
                         "insim scenario export: replay it with\n"
