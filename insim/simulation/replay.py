@@ -189,25 +189,10 @@ class ReplaySpec:
         if not (_finite(self.sd_scale) and 0 < self.sd_scale <= MAX_SD_SCALE):
             raise ValueError(f"`sd_scale` must lie in (0, {MAX_SD_SCALE:g}], got {self.sd_scale!r}")
         object.__setattr__(self, "sd_scale", float(self.sd_scale))
-        sd = self.sd_ned
-        if isinstance(sd, str) or not isinstance(sd, Sequence | np.ndarray) or len(sd) != 3:
-            raise ValueError(f"`sd_ned` must be three standard deviations (N, E, D; m; None: the file's), "
-                             f"got {sd!r}")
-        for i, v in enumerate(sd):
-            if v is not None and not (_finite(v) and 0 < v <= MAX_SD_M):
-                raise ValueError(f"`sd_ned[{i}]` must lie in (0, {MAX_SD_M:g}] m (or None), got {v!r}")
-        object.__setattr__(self, "sd_ned", tuple(None if v is None else float(v) for v in sd))
+        object.__setattr__(self, "sd_ned", _optional_sds("sd_ned", self.sd_ned, MAX_SD_M, "m"))
         if self.velocity is not None and not isinstance(self.velocity, bool | np.bool_):
             raise ValueError(f"`velocity` must be true, false or None, got {self.velocity!r}")
-        sdv = self.sd_vel
-        if isinstance(sdv, str) or not isinstance(sdv, Sequence | np.ndarray) or len(sdv) != 3:
-            raise ValueError(f"`sd_vel` must be three standard deviations (N, E, D; m/s; None: the "
-                             f"file's), got {sdv!r}")
-        for i, v in enumerate(sdv):
-            if v is not None and not (_finite(v) and 0 < v <= MAX_SD_VEL_MPS):
-                raise ValueError(f"`sd_vel[{i}]` must lie in (0, {MAX_SD_VEL_MPS:g}] m/s (or None), "
-                                 f"got {v!r}")
-        object.__setattr__(self, "sd_vel", tuple(None if v is None else float(v) for v in sdv))
+        object.__setattr__(self, "sd_vel", _optional_sds("sd_vel", self.sd_vel, MAX_SD_VEL_MPS, "m/s"))
         rate = self.gnss_rate_hz
         if rate is not None:
             if not (_finite(rate) and 0 < rate <= MAX_GNSS_RATE_HZ):
@@ -242,6 +227,18 @@ class ReplaySpec:
             if not ok:
                 raise ValueError(f"`init.{name}` must lie in {brackets[0]}{lo:g}, {hi:g}{brackets[1]} "
                                  f"{unit}, got {v:.10g}")
+
+
+def _optional_sds(name: str, sd, top: float, unit: str) -> tuple:
+    """Three standard deviations (N, E, D), each in (0, ``top``] ``unit`` or None (the
+    file's), as a float tuple; else ValueError naming ``name`` or ``name[i]``."""
+    if isinstance(sd, str) or not isinstance(sd, Sequence | np.ndarray) or len(sd) != 3:
+        raise ValueError(f"`{name}` must be three standard deviations (N, E, D; {unit}; None: the "
+                         f"file's), got {sd!r}")
+    for i, v in enumerate(sd):
+        if v is not None and not (_finite(v) and 0 < v <= top):
+            raise ValueError(f"`{name}[{i}]` must lie in (0, {top:g}] {unit} (or None), got {v!r}")
+    return tuple(None if v is None else float(v) for v in sd)
 
 
 class GnssOptionError(ValueError):
