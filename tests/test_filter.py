@@ -302,3 +302,46 @@ def test_propagate_equals_the_dense_product(rng):
     kalman.propagate(P, Phi, A, qc, T, np.zeros((n, n)), np.zeros((n, n)))
     np.testing.assert_array_equal(P, P.T)
     np.testing.assert_allclose(P, expected, rtol=0, atol=1e-13 * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("nd", [9, 0, 27])
+def test_split_kernels_give_the_bits_of_the_general_ones(rng, nd):
+    """kalman.transition_split and propagate_split (rows of A from nd on diagonal: the sensor
+    states of an error state; nd = 0 all diagonal, nd = n none) against the general
+    transition and propagate: the same bits, with exact zeros, ones (constant states) and
+    decays (Gauss-Markov) on the diagonal, a zero-variance state, and P exactly symmetric."""
+    n, T = 27, 0.1
+    A = np.zeros((n, n))
+    A[:nd] = rng.normal(size=(nd, n)) * (rng.uniform(size=(nd, n)) < 0.6) * 0.01
+    diag = np.arange(nd, n)
+    A[diag, diag] = -T * rng.uniform(0, 0.1, n - nd) * (rng.uniform(size=n - nd) < 0.5)
+    Phi, Phi_s = np.zeros((n, n)), np.full((n, n), np.nan)
+    kalman.transition(A, Phi, np.zeros((n, n)))
+    kalman.transition_split(A, Phi_s, np.zeros((n, n)), nd)
+    np.testing.assert_array_equal(Phi_s, Phi)
+    L = rng.normal(size=(n, n))
+    P = L @ L.T
+    P[n - 2, :] = P[:, n - 2] = 0.0       # a state known exactly
+    qc = rng.uniform(0, 1, n) * (rng.uniform(size=n) < 0.7)
+    P_s = P.copy()
+    kalman.propagate(P, Phi, A, qc, T, np.zeros((n, n)), np.zeros((n, n)))
+    kalman.propagate_split(P_s, Phi, A, qc, T, nd, np.zeros((n, n)), np.zeros((n, n)))
+    np.testing.assert_array_equal(P_s, P)
+    np.testing.assert_array_equal(P_s, P_s.T)
+
+
+def test_filter_transition_has_the_split_form():
+    """The filter's F T (error_state.build_FT) for every paper model, in a
+    banked turn with sensor estimates: rows from the nine navigation states on are zero off
+    the diagonal, the form the run loop's split kernels assume (a coupling added to a sensor
+    row would be silently dropped by them)."""
+    spec = _spec()
+    for name, blocks in es.PAPER_MODELS.items():
+        model = es.build_model(name, blocks, spec.imu, spec.nav_sd, spec.lever_arm_sd)
+        F = es.continuous_F(model, np.array([0.8, 0.2, 1500.0]), np.array([50.0, 20.0, -1.0]),
+                         np.array([[0.8, -0.5, 0.3], [0.6, 0.7, -0.4], [-0.1, 0.5, 0.86]]),
+                         np.array([0.3, 2.0, -11.0]), np.array([0.01, -0.05, 0.1]))
+        sensor = F[es.N_NAV:]
+        assert np.all(sensor[:, :es.N_NAV] == 0.0), name
+        assert np.all(sensor[:, es.N_NAV:] == np.diag(np.diag(sensor[:, es.N_NAV:]))), name
+        assert np.any(F[:es.N_NAV, es.N_NAV:] != 0.0)

@@ -3,12 +3,16 @@
 All angles in radians, lengths in metres. Position is geodetic ``lla = (lat, lon, h)``;
 velocity is NED in m/s. Functions broadcast over leading (time) dimensions.
 
-Each formula is written once, as a scalar kernel the compiled navigation loops call: the
-radii and gravity are numba ufuncs (:func:`meridian_radius`, :func:`prime_vertical_radius`,
-:func:`gravity`), the rates njit functions returning 3-tuples (:func:`earth_rate`,
-:func:`transport_rate`); :func:`earth_rate_n` and :func:`transport_rate_n` are their numpy
-(time-major) forms. The rate kernels are inlined into the calling loops
-(``inline="always"``).
+Each formula is written once, as a scalar kernel the compiled navigation loops call, of the
+sine (and cosine) of the latitude: :func:`radii_of_sin`, :func:`normal_gravity`,
+:func:`earth_rate_of` and :func:`transport_rate_of`, so a loop that needs several terms of one
+latitude takes its sine and cosine once (the strapdown step does; the trigonometric calls
+were most of its cost). The same formulas of a latitude are compiled functions
+(:func:`meridian_radius`, :func:`prime_vertical_radius`, :func:`gravity`, and
+:func:`earth_rate`, :func:`transport_rate` returning 3-tuples), inlined into the calling
+loops (``inline="always"``); :func:`radii`, :func:`somigliana`, :func:`earth_rate_n` and
+:func:`transport_rate_n` are numpy forms. Nothing is compiled at import (numba compiles, or
+loads from its cache, at the first call), which keeps the start of every process short.
 
 References
 ----------
@@ -21,7 +25,7 @@ References
 import math
 
 import numpy as np
-from numba import njit, vectorize
+from numba import njit
 
 A = 6378137.0
 """Semi-major axis in m [1]_."""
@@ -45,72 +49,104 @@ M_RATIO = OMEGA_E**2 * A**2 * B / GM
 """The ratio m = omega^2 a^2 b / GM of the free-air correction [1]_."""
 
 
-@vectorize(["f8(f8)"], cache=True)
-def meridian_radius(lat):
-    """Meridian radius of curvature R_M = a(1-e^2)/(1-e^2 sin^2 L)^1.5 in m [2]_ (eq. 2.105).
-
-    A numba ufunc: vectorised from numpy, and callable on scalars inside compiled kernels."""
-    s = math.sin(lat)
+@njit(cache=True, inline="always")
+def radii_of_sin(s):
+    """``(R_M, R_N)`` in m from ``s = sin L``: R_N = a / sqrt(1 - e^2 s^2) and
+    R_M = a (1 - e^2) / (1 - e^2 s^2)^1.5 = R_N (1 - e^2) / (1 - e^2 s^2) [2]_ (eqs. 2.105,
+    2.106). The compiled loops take the sine once per latitude and derive every term of
+    that latitude from it (:func:`earth_rate_of`, :func:`transport_rate_of`,
+    :func:`normal_gravity`); numpy arrays go through its Python form (:func:`radii`)."""
     w = 1.0 - E2 * s * s
-    return A * (1.0 - E2) / (w * math.sqrt(w))
+    R_N = A / np.sqrt(w)
+    return R_N * (1.0 - E2) / w, R_N
 
 
-@vectorize(["f8(f8)"], cache=True)
+@njit(cache=True, inline="always")
+def meridian_radius(lat):
+    """Meridian radius of curvature R_M = a(1-e^2)/(1-e^2 sin^2 L)^1.5 in m [2]_ (eq. 2.105)
+    (:func:`radii_of_sin`); compiled, of a scalar in a kernel or of an array."""
+    return radii_of_sin(np.sin(lat))[0]
+
+
+@njit(cache=True, inline="always")
 def prime_vertical_radius(lat):
-    """Prime-vertical radius of curvature R_N = a/sqrt(1-e^2 sin^2 L) in m [2]_ (eq. 2.106)."""
-    s = math.sin(lat)
-    return A / math.sqrt(1.0 - E2 * s * s)
+    """Prime-vertical radius of curvature R_N = a/sqrt(1-e^2 sin^2 L) in m [2]_ (eq. 2.106)
+    (:func:`radii_of_sin`); compiled, of a scalar in a kernel or of an array."""
+    return radii_of_sin(np.sin(lat))[1]
 
 
 def radii(lat):
-    """Meridian and prime-vertical radii ``(R_M, R_N)`` in m of latitudes ``lat`` (rad)."""
-    return meridian_radius(lat), prime_vertical_radius(lat)
+    """Meridian and prime-vertical radii ``(R_M, R_N)`` in m of latitudes ``lat`` (rad), in
+    numpy (:func:`radii_of_sin`)."""
+    return radii_of_sin.py_func(np.sin(np.asarray(lat, float)))
 
 
-@vectorize(["f8(f8,f8,f8,f8,f8)"], cache=True)
+@njit(cache=True, inline="always")
+def _somigliana(s2, e2, k, gamma_e):
+    return gamma_e * (1.0 + k * s2) / np.sqrt(1.0 - e2 * s2)
+
+
 def somigliana(lat, a, b, gamma_e, gamma_p):
     """Normal gravity on the ellipsoid surface, Somigliana's closed formula [1]_ (eq. 4-1).
 
     ``gamma = gamma_e (1 + k sin^2 L) / sqrt(1 - e^2 sin^2 L)``, ``k = b gamma_p/(a gamma_e) - 1``
     for an ellipsoid (a, b) with equatorial and polar normal gravity (WGS84 in
-    :func:`gravity`; GRS80 for a known-answer test).
+    :func:`normal_gravity`; GRS80 for a known-answer test). In numpy.
     """
-    e2 = 1.0 - (b / a) ** 2
-    k = b * gamma_p / (a * gamma_e) - 1.0
-    s2 = math.sin(lat) ** 2
-    return gamma_e * (1.0 + k * s2) / math.sqrt(1.0 - e2 * s2)
+    return _somigliana.py_func(np.sin(np.asarray(lat, float)) ** 2, 1.0 - (b / a) ** 2,
+                               b * gamma_p / (a * gamma_e) - 1.0, gamma_e)
 
 
-@vectorize(["f8(f8,f8)"], cache=True)
+@njit(cache=True, inline="always")
+def normal_gravity(s2, h):
+    """WGS84 normal gravity (m/s^2, positive down) from ``s2 = sin^2 L`` and the height ``h``
+    (m): Somigliana's formula with the WGS84 constants times the second-order free-air
+    correction ``1 - 2/a (1 + f + m - 2 f sin^2 L) h + 3 h^2 / a^2`` [1]_ (eqs. 4-1, 4-3)."""
+    return _somigliana(s2, E2, K_SOMIGLIANA, GAMMA_E) * (
+        1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 / (A * A) * h * h)
+
+
+@njit(cache=True, inline="always")
 def gravity(lat, h):
     """Normal gravity magnitude (positive down) in m/s^2 at latitude (rad) and height (m).
 
     WGS84 Somigliana on the ellipsoid with the second-order free-air height correction of
-    [1]_ (eqs. 4-1 and 4-3). The tiny north component of normal gravity above the ellipsoid
-    is neglected. A numba ufunc (numpy-vectorised and kernel-callable).
+    [1]_ (eqs. 4-1 and 4-3; :func:`normal_gravity`). The tiny north component of normal
+    gravity above the ellipsoid is neglected. Compiled, of scalars in a kernel or of arrays.
     """
-    s2 = math.sin(lat) ** 2
-    return somigliana(lat, A, B, GAMMA_E, GAMMA_P) * (
-        1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 / (A * A) * h * h)
+    return normal_gravity(np.sin(lat) ** 2, h)
+
+
+@njit(cache=True, inline="always")
+def earth_rate_of(s, c):
+    """``omega_ie_n = Omega_e (cos L, 0, -sin L)`` (3-tuple, rad/s) from ``s = sin L``,
+    ``c = cos L`` [2]_."""
+    return OMEGA_E * c, 0.0, -OMEGA_E * s
+
+
+@njit(cache=True, inline="always")
+def transport_rate_of(s, c, R_M, R_N, h, v_N, v_E):
+    """``omega_en_n = (v_E / (R_N + h), -v_N / (R_M + h), -v_E tan L / (R_N + h))`` (3-tuple,
+    rad/s) from ``s = sin L``, ``c = cos L``, the radii of that latitude
+    (:func:`radii_of_sin`), the height ``h`` (m) and the north/east velocity (m/s) [2]_."""
+    return v_E / (R_N + h), -v_N / (R_M + h), -v_E * s / c / (R_N + h)
 
 
 @njit(cache=True, inline="always")
 def earth_rate(lat):
     """Earth rotation rate resolved in NED at latitude ``lat`` (rad), a 3-tuple in rad/s
-    [2]_: ``omega_ie_n = Omega_e (cos L, 0, -sin L)``."""
-    return OMEGA_E * math.cos(lat), 0.0, -OMEGA_E * math.sin(lat)
+    [2]_ (:func:`earth_rate_of`)."""
+    return earth_rate_of(math.sin(lat), math.cos(lat))
 
 
 @njit(cache=True, inline="always")
 def transport_rate(lat, h, v_N, v_E):
     """Transport rate ``omega_en_n`` (rate of NED with respect to ECEF), a 3-tuple in rad/s, at
-    latitude ``lat`` (rad), height ``h`` (m) and north/east velocity (m/s) [2]_::
-
-        omega_en_n = (v_E / (R_N + h), -v_N / (R_M + h), -v_E tan L / (R_N + h))
-    """
-    R_M, R_N = meridian_radius(lat), prime_vertical_radius(lat)
-    return (v_E / (R_N + h), -v_N / (R_M + h),
-            -v_E * math.sin(lat) / math.cos(lat) / (R_N + h))
+    latitude ``lat`` (rad), height ``h`` (m) and north/east velocity (m/s) [2]_
+    (:func:`transport_rate_of`)."""
+    s = math.sin(lat)
+    R_M, R_N = radii_of_sin(s)
+    return transport_rate_of(s, math.cos(lat), R_M, R_N, h, v_N, v_E)
 
 
 @njit(cache=True)

@@ -8,8 +8,7 @@ vectorised over leading (time) dimensions.
 
 Each formula is written once, as a scalar numba kernel that the compiled navigation loops
 call (:func:`quat_mult`, :func:`rotvec_to_quat`, :func:`quat_to_dcm_into`,
-:func:`quat_normalize_into`, :func:`euler_to_dcm_into`, :func:`wrap_angle`,
-:func:`quat_to_rotvec`); the numpy
+:func:`quat_normalize_into`, :func:`euler_to_dcm_into`, :func:`quat_to_rotvec`); the numpy
 functions :func:`euler_to_dcm` and :func:`quat_to_dcm` loop over those kernels. The kernels
 are compiled with ``inline="always"``: numba inlines them into the calling loops, so a
 formula kept in one place costs no call.
@@ -23,14 +22,12 @@ References
 import math
 
 import numpy as np
-from numba import njit, vectorize
+from numba import njit
 
 
-@vectorize(["f8(f8)"], cache=True)
 def wrap_angle(a):
-    """Angle wrapped to [-pi, pi) in rad. A numba ufunc: vectorised from numpy, and callable
-    on scalars inside compiled kernels."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    """Angle (array) wrapped to [-pi, pi) in rad."""
+    return (np.asarray(a, float) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 @njit(cache=True, inline="always")
@@ -50,13 +47,20 @@ def quat_mult(p, q):
 def rotvec_to_quat(x, y, z):
     """Unit quaternion (4-tuple) of the rotation vector ``r = (x, y, z)`` in rad.
 
-    ``q = (cos(a/2), sin(a/2) r / a)`` with ``a = |r|``; below ``a^2 = 1e-16`` the series
-    ``sin(a/2)/a = 1/2 - a^2/48``, ``cos(a/2) = 1 - a^2/8``.
+    ``q = (cos(a/2), sin(a/2) r / a)`` with ``a = |r|``; below ``a^2 = 1e-3`` (a = 0.032 rad,
+    more than one IMU interval turns) the Taylor series to ``a^6``::
+
+        sin(a/2)/a = 1/2 - a^2/48 + a^4/3840 - a^6/645120
+        cos(a/2)   = 1 - a^2/8 + a^4/384 - a^6/46080
+
+    whose first omitted terms (``a^8/185794560``, ``a^8/10321920``) are below 1e-19, under
+    the rounding of the closed form, and which spare a square root, a sine and a cosine per
+    call (twice per strapdown step).
     """
     a2 = x * x + y * y + z * z
-    if a2 < 1e-16:
-        s = 0.5 - a2 / 48.0
-        c = 1.0 - a2 / 8.0
+    if a2 < 1e-3:
+        s = 0.5 + a2 * (-1.0 / 48.0 + a2 * (1.0 / 3840.0 - a2 * (1.0 / 645120.0)))
+        c = 1.0 + a2 * (-0.125 + a2 * (1.0 / 384.0 - a2 * (1.0 / 46080.0)))
     else:
         a = math.sqrt(a2)
         s = math.sin(a / 2) / a
@@ -100,12 +104,12 @@ def quat_to_dcm_into(q, C):
 @njit(cache=True, inline="always")
 def quat_normalize_into(q, out):
     """``out = q / |q|`` for a quaternion ``q`` (4-indexable); ``out`` (4,) may be ``q`` itself."""
-    nq = math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    r = 1.0 / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
     w, x, y, z = q[0], q[1], q[2], q[3]
-    out[0] = w / nq
-    out[1] = x / nq
-    out[2] = y / nq
-    out[3] = z / nq
+    out[0] = w * r
+    out[1] = x * r
+    out[2] = y * r
+    out[3] = z * r
 
 
 @njit(cache=True, inline="always")

@@ -57,6 +57,7 @@ from ..base.rotations import (
 )
 from . import kalman, measurements
 from .error_state import (
+    N_NAV,
     P_GAUSS_MARKOV,
     Q_ACCEL_BIAS,
     Q_ACCEL_SCALE,
@@ -113,12 +114,18 @@ def accumulate(sums, C, dth, dv, hs):
     ``sum_Cf``.)
     """
     sum_C, sum_Cf, sum_Cw = sums
-    for i in range(3):
-        for j in range(3):
-            c = C[i, j]
-            sum_C[i, j] += c * hs
-            sum_Cf[i, j] += c * dv[j]
-            sum_Cw[i, j] += c * dth[j]
+    v0, v1, v2, w0, w1, w2 = dv[0], dv[1], dv[2], dth[0], dth[1], dth[2]
+    for i in range(3):   # the row of C into locals first: the stores cannot alias them
+        c0, c1, c2 = C[i, 0], C[i, 1], C[i, 2]
+        sum_C[i, 0] += c0 * hs
+        sum_C[i, 1] += c1 * hs
+        sum_C[i, 2] += c2 * hs
+        sum_Cf[i, 0] += c0 * v0
+        sum_Cf[i, 1] += c1 * v1
+        sum_Cf[i, 2] += c2 * v2
+        sum_Cw[i, 0] += c0 * w0
+        sum_Cw[i, 1] += c1 * w1
+        sum_Cw[i, 2] += c2 * w2
 
 
 @njit(cache=True, error_model="numpy")
@@ -182,7 +189,8 @@ def close_interval(nav, est, T, sums, blocks, FT, Phi, work):
     """End a propagation interval of ``T`` s: ``FT = F T`` from the coupling sums
     (:func:`insim.navigation.error_state.build_FT`, with the mean specific force
     ``f_n = sum C_bn dv / T``, the row sums of ``sum_Cf`` over T), ``Phi = I + FT + FT^2 / 2``
-    (:func:`insim.navigation.kalman.transition`), the Gauss-Markov estimate decay, and the
+    (:func:`insim.navigation.kalman.transition_split`: the sensor rows of F are diagonal,
+    so the nine navigation rows are the only dense ones), the Gauss-Markov estimate decay, and the
     sums reset. Returns whether ``est`` changed.
 
     ``blocks = (offsets, quantity ids, process ids, taus)`` of :meth:`FilterModel.arrays`;
@@ -194,7 +202,7 @@ def close_interval(nav, est, T, sums, blocks, FT, Phi, work):
           (sum_Cf[1, 0] + sum_Cf[1, 1] + sum_Cf[1, 2]) / T,
           (sum_Cf[2, 0] + sum_Cf[2, 1] + sum_Cf[2, 2]) / T)
     build_FT(FT, nav, T, sum_C, sum_Cf, sum_Cw, fn, blk_off, blk_q, blk_p, blk_tau)
-    kalman.transition(FT, Phi, work)
+    kalman.transition_split(FT, Phi, work, N_NAV)
     # the estimate of a Gauss-Markov state decays as its mean does; holding it would leave
     # an unmodelled forcing -x_est/tau in the error dynamics
     decayed = decay_gauss_markov(est, T, blk_off, blk_p, blk_tau)
@@ -422,7 +430,7 @@ def _kernel(nav0, lever0, imu, gnss, blocks, qc, P0, cov_every, rec, gout, nodes
             if (upd or due or count >= cov_every or k == n_samples - 1) and T > 0.0:
                 if close_interval(nav, est, T, sums, blocks, FT, Phi, w1):
                     compensation(est, blk_off, blk_q, comp)
-                kalman.propagate(P, Phi, FT, qc, T, w1, w2)
+                kalman.propagate_split(P, Phi, FT, qc, T, N_NAV, w1, w2)
                 if smooth:
                     kalman.chain(Phi, Phi_acc, w1)
                 T, count = 0.0, 0

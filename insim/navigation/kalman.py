@@ -5,6 +5,9 @@ All functions are numba-compiled and work in place on float64 arrays.
 * :func:`transition`: ``Phi = I + A + A^2 / 2`` for ``A = F T`` (sparse-aware).
 * :func:`propagate`: ``P <- Phi P Phi^T + Q_d`` with ``Q_d = diag(q) T + (A diag(q) +
   diag(q) A^T) / 2 * T`` (Q_c diagonal; second-order Van Loan/trapezoid expansion).
+* :func:`transition_split`, :func:`propagate_split`: the same two for an error state whose
+  last states evolve each on its own (rows of ``F`` diagonal from ``nd`` on: the sensor
+  errors), by blocks, which the filter's run loop uses.
 * :func:`joseph_update`: ``K = P H^T S^-1``, ``dx = K z``,
   ``P <- (I - K H) P (I - K H)^T + K R K^T`` (Bar-Shalom et al. 2001, eq. 5.2.3-18).
 * :func:`chain`: ``Phi_acc <- Phi Phi_acc`` (the transition between two smoother nodes).
@@ -69,6 +72,94 @@ def propagate(P, Phi, A, qc, T, w1, w2):
                 for j in range(i + 1):
                     P[i, j] += a * w2[k, j]
     for i in range(n):                  # + Q_d, mirrored
+        for j in range(i + 1):
+            qd = 0.5 * T * (A[i, j] * qc[j] + qc[i] * A[j, i])
+            if i == j:
+                qd += qc[i] * T
+            v = P[i, j] + qd
+            P[i, j] = v
+            P[j, i] = v
+
+
+@njit(cache=True, error_model="numpy")
+def transition_split(A, Phi, work, nd):
+    """:func:`transition` for an ``A = F T`` (n, n) whose rows from ``nd`` on are diagonal:
+    ``Phi = I + A + A^2 / 2`` by blocks; ``work`` (n, n).
+
+    An error state whose last ``n - nd`` states evolve each on its own (sensor errors:
+    constants, random walks, Gauss-Markov processes; the lever arm) has
+    ``F = [[F_nn, F_ns], [0, diag(a)]]``, so ``A^2 = [[A_nn^2, A_nn A_ns + A_ns diag(a)],
+    [0, diag(a^2)]]``: its first ``nd`` rows are products with ``A``'s first ``nd`` rows,
+    the rest is a diagonal. The sums run in the order of :func:`transition`, so the two give
+    the same bits. Rows of ``A`` from ``nd`` on must be zero off the diagonal (not checked
+    here; the filter's F has this form with ``nd`` the nine navigation states)."""
+    n = A.shape[0]
+    for i in range(nd):
+        for j in range(n):
+            work[i, j] = 0.0
+        for k in range(nd):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(n):
+                    work[i, j] += a * A[k, j]
+        for j in range(nd, n):
+            work[i, j] += A[i, j] * A[j, j]
+        for j in range(n):
+            Phi[i, j] = A[i, j] + 0.5 * work[i, j]
+        Phi[i, i] += 1.0
+    for i in range(nd, n):
+        for j in range(n):
+            Phi[i, j] = 0.0
+        a = A[i, i]
+        Phi[i, i] = a + 0.5 * (a * a)
+        Phi[i, i] += 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def propagate_split(P, Phi, A, qc, T, nd, W, Wt):
+    """:func:`propagate` for a ``Phi`` (and ``A``) whose rows from ``nd`` on are diagonal
+    (:func:`transition_split`); ``W`` and ``Wt`` (n, n) work. The same ``P <- Phi P Phi^T + Q_d`` by
+    blocks, with ``Phi = [[Phi_n], [0, diag(d)]]`` (``Phi_n`` its first ``nd`` rows)::
+
+        W = Phi_n P,   P_nn <- Phi_n W^T,   P_sn <- diag(d) W_s^T,   P_ss <- diag(d) P_ss diag(d)
+
+    (``W_s`` the last ``n - nd`` columns of ``W``) plus ``Q_d``, whose sensor-sensor block
+    is diagonal and whose sensor-navigation block is ``diag(qc_s) A_ns^T T / 2``. For the 27
+    states of m15 (``nd = 9``) this is about 8 000 multiply-adds in dense rows, a third of
+    the time of the general loop. The sums run in the order of :func:`propagate`, so the two
+    give the same bits; P stays exactly symmetric (each pair computed once)."""
+    n = P.shape[0]
+    for i in range(nd):                 # W = Phi_n P
+        for j in range(n):
+            W[i, j] = 0.0
+        for k in range(n):
+            a = Phi[i, k]
+            if a != 0.0:
+                for j in range(n):
+                    W[i, j] += a * P[k, j]
+    for i in range(nd, n):              # P_ss <- d_i d_j P_ss + Q_d (diagonal)
+        for j in range(nd, i + 1):
+            v = Phi[i, i] * (Phi[j, j] * P[j, i])
+            if i == j:
+                v += 0.5 * T * (A[i, i] * qc[i] + qc[i] * A[i, i]) + qc[i] * T
+            P[i, j] = v
+            P[j, i] = v
+    for i in range(nd, n):              # P_sn <- diag(d) W_s^T + diag(qc_s) A_ns^T T / 2
+        for j in range(nd):
+            v = Phi[i, i] * W[j, i] + 0.5 * T * (qc[i] * A[j, i])
+            P[i, j] = v
+            P[j, i] = v
+    for k in range(n):                  # Wt = W^T, so the rows below run along memory
+        for j in range(nd):
+            Wt[k, j] = W[j, k]
+    for i in range(nd):                 # P_nn <- Phi_n W^T + Q_d (lower triangle, mirrored)
+        for j in range(i + 1):
+            P[i, j] = 0.0
+        for k in range(n):
+            a = Phi[i, k]
+            if a != 0.0:
+                for j in range(i + 1):
+                    P[i, j] += a * Wt[k, j]
         for j in range(i + 1):
             qd = 0.5 * T * (A[i, j] * qc[j] + qc[i] * A[j, i])
             if i == j:

@@ -37,6 +37,10 @@ from ..base import earth
 from ..base.records import pack
 from ..base.rotations import quat_mult, quat_normalize_into, quat_to_dcm, quat_to_dcm_into, rotvec_to_quat
 
+R6, R12 = 1.0 / 6.0, 1.0 / 12.0
+"""The coefficients 1/6 and 1/12 of the rotation, sculling and coning terms (multiplied, not
+divided: a division costs several multiplications)."""
+
 
 @njit(cache=True, error_model="numpy", inline="always")
 def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
@@ -62,25 +66,27 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     vn_m = 1.5 * nav[3] - 0.5 * nav_prev[3]
     ve_m = 1.5 * nav[4] - 0.5 * nav_prev[4]
     vd_m = 1.5 * nav[5] - 0.5 * nav_prev[5]
-    wie = earth.earth_rate(lat_m)
-    wen = earth.transport_rate(lat_m, h_m, vn_m, ve_m)
-    g = earth.gravity(lat_m, h_m)
+    s_m, c_m = math.sin(lat_m), math.cos(lat_m)   # every term of lat_m from these
+    RM_m, RN_m = earth.radii_of_sin(s_m)
+    wie = earth.earth_rate_of(s_m, c_m)
+    wen = earth.transport_rate_of(s_m, c_m, RM_m, RN_m, h_m, vn_m, ve_m)
+    g = earth.normal_gravity(s_m * s_m, h_m)
     zx, zy, zz = (wie[0] + wen[0]) * dt, (wie[1] + wen[1]) * dt, (wie[2] + wen[2]) * dt
 
     # sculling-corrected body velocity increment
     fx = dv[0] + 0.5 * (dth[1] * dv[2] - dth[2] * dv[1]) + (
-        dth_prev[1] * dv[2] - dth_prev[2] * dv[1] + dv_prev[1] * dth[2] - dv_prev[2] * dth[1]) / 12
+        dth_prev[1] * dv[2] - dth_prev[2] * dv[1] + dv_prev[1] * dth[2] - dv_prev[2] * dth[1]) * R12
     fy = dv[1] + 0.5 * (dth[2] * dv[0] - dth[0] * dv[2]) + (
-        dth_prev[2] * dv[0] - dth_prev[0] * dv[2] + dv_prev[2] * dth[0] - dv_prev[0] * dth[2]) / 12
+        dth_prev[2] * dv[0] - dth_prev[0] * dv[2] + dv_prev[2] * dth[0] - dv_prev[0] * dth[2]) * R12
     fz = dv[2] + 0.5 * (dth[0] * dv[1] - dth[1] * dv[0]) + (
-        dth_prev[0] * dv[1] - dth_prev[1] * dv[0] + dv_prev[0] * dth[1] - dv_prev[1] * dth[0]) / 12
+        dth_prev[0] * dv[1] - dth_prev[1] * dv[0] + dv_prev[0] * dth[1] - dv_prev[1] * dth[0]) * R12
     # second-order rotation compensation dtheta x (dtheta x dv) / 6 (exact for constant
     # rate and specific force to third order; ~1e-5 m/s per banked turn without it)
     tdv = dth[0] * dv[0] + dth[1] * dv[1] + dth[2] * dv[2]
     tt = dth[0] * dth[0] + dth[1] * dth[1] + dth[2] * dth[2]
-    fx += (dth[0] * tdv - dv[0] * tt) / 6
-    fy += (dth[1] * tdv - dv[1] * tt) / 6
-    fz += (dth[2] * tdv - dv[2] * tt) / 6
+    fx += (dth[0] * tdv - dv[0] * tt) * R6
+    fy += (dth[1] * tdv - dv[1] * tt) * R6
+    fz += (dth[2] * tdv - dv[2] * tt) * R6
     quat_to_dcm_into(nav[6:10], C)
     an = C[0, 0] * fx + C[0, 1] * fy + C[0, 2] * fz
     ae = C[1, 0] * fx + C[1, 1] * fy + C[1, 2] * fz
@@ -103,26 +109,26 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     nav[4] += dve
     nav[5] += dvd
 
-    # position, trapezoidal with midpoint radii
+    # position, trapezoidal with midpoint radii: a predictor with the radius at the
+    # extrapolated midpoint, then the radii, sine and cosine at the midpoint it gives (a
+    # second pass would move the latitude by less than 1e-19 rad)
     h_new = nav[2] - 0.5 * (vd0 + nav[5]) * dt
     h_mid = 0.5 * (nav[2] + h_new)
-    R_M = earth.meridian_radius(nav[0])
-    lat_new = nav[0] + 0.5 * (vn0 + nav[3]) / (R_M + h_mid) * dt
-    lat_mid = 0.5 * (nav[0] + lat_new)
-    R_M, R_N = earth.meridian_radius(lat_mid), earth.prime_vertical_radius(lat_mid)
-    lat_new = nav[0] + 0.5 * (vn0 + nav[3]) / (R_M + h_mid) * dt
-    lat_mid = 0.5 * (nav[0] + lat_new)
-    nav[1] += 0.5 * (ve0 + nav[4]) / ((R_N + h_mid) * math.cos(lat_mid)) * dt
-    nav[0] = lat_new
+    vn_mid, ve_mid = 0.5 * (vn0 + nav[3]), 0.5 * (ve0 + nav[4])
+    lat_mid = nav[0] + 0.5 * vn_mid / (RM_m + h_mid) * dt
+    s_mid, c_mid = math.sin(lat_mid), math.cos(lat_mid)
+    R_M, R_N = earth.radii_of_sin(s_mid)
+    nav[0] += vn_mid / (R_M + h_mid) * dt
+    nav[1] += ve_mid / ((R_N + h_mid) * c_mid) * dt
     nav[2] = h_new
 
-    # attitude: recompute omega_in at the midpoint with the updated velocity
-    wie = earth.earth_rate(lat_mid)
-    wen = earth.transport_rate(lat_mid, h_mid, 0.5 * (vn0 + nav[3]), 0.5 * (ve0 + nav[4]))
+    # attitude: omega_in at the midpoint with the updated velocity
+    wie = earth.earth_rate_of(s_mid, c_mid)
+    wen = earth.transport_rate_of(s_mid, c_mid, R_M, R_N, h_mid, vn_mid, ve_mid)
     qn = rotvec_to_quat(-(wie[0] + wen[0]) * dt, -(wie[1] + wen[1]) * dt, -(wie[2] + wen[2]) * dt)
-    bx = dth[0] + (dth_prev[1] * dth[2] - dth_prev[2] * dth[1]) / 12
-    by = dth[1] + (dth_prev[2] * dth[0] - dth_prev[0] * dth[2]) / 12
-    bz = dth[2] + (dth_prev[0] * dth[1] - dth_prev[1] * dth[0]) / 12
+    bx = dth[0] + (dth_prev[1] * dth[2] - dth_prev[2] * dth[1]) * R12
+    by = dth[1] + (dth_prev[2] * dth[0] - dth_prev[0] * dth[2]) * R12
+    bz = dth[2] + (dth_prev[0] * dth[1] - dth_prev[1] * dth[0]) * R12
     qb = rotvec_to_quat(bx, by, bz)
     quat_normalize_into(quat_mult(qn, quat_mult(nav[6:10], qb)), nav[6:10])
 
