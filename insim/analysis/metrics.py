@@ -20,11 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy import stats
+from scipy import special
 
 from ..base import earth
 from ..base.rotations import dcm_to_euler, euler_to_dcm, small_angle_error, wrap_angle
-from ..navigation.error_state import N_NAV, NAV, POS, VEL, truth_parts
+from ..navigation.error_state import ATT, N_NAV, NAV, POS, VEL, truth_parts
 
 RAD2DEG = 180.0 / np.pi
 SENSORS = slice(N_NAV, None)
@@ -141,6 +141,20 @@ def flown_track(scenario, rate_hz: float = 1.0) -> tuple[np.ndarray, np.ndarray]
 def errors(solution, scenario) -> Errors:
     """Errors of a run against its scenario's truth at the record times (all NaN when the
     scenario has no truth, e.g. a log replayed without a reference)."""
+    return _errors(solution, scenario, *_attitude(solution))
+
+
+def _attitude(solution) -> tuple[np.ndarray, np.ndarray]:
+    """The estimated ``C_bn`` (m, 3, 3) at the records, NaN (a diverged run's tail) as zero,
+    and its Euler angles (m, 3): what :func:`errors` and :func:`euler_sigma` both read."""
+    C = solution.C_bn
+    if not np.isfinite(C).all():
+        C = np.nan_to_num(C)
+    return C, dcm_to_euler(C)
+
+
+def _errors(solution, scenario, C_e: np.ndarray, rph_e: np.ndarray) -> Errors:
+    """:func:`errors` given the estimated attitude of :func:`_attitude`."""
     truth = scenario.reference.truth
     if truth is None:
         m = len(solution.time)
@@ -150,27 +164,26 @@ def errors(solution, scenario) -> Errors:
     idx = solution.record_index
     m = len(idx)
     valid = np.arange(m) < solution.n_records
-    rows = scenario.reference.rows(idx)
-    lla_t, vel_t, rph_t = truth.lla[rows], truth.vel_n[rows], truth.rph[rows]
-    C_t = euler_to_dcm(rph_t)
-    dr = earth.lla_difference_ned(solution.lla, lla_t)
-    dv = solution.vel_n - vel_t
-    C_e = solution.C_bn
-    phi = np.where(valid[:, None], small_angle_error(np.nan_to_num(C_e), C_t), np.nan)
-    drph = dcm_to_euler(np.nan_to_num(C_e)) - rph_t
-    drph = wrap_angle(drph)
-    nav = np.column_stack([dr, dv, phi])
+    at = scenario.reference.truth_at(idx)
+    lla_t, vel_t, rph_t = at.lla, at.vel_n, at.rph
+    nav = np.empty((m, N_NAV))
+    nav[:, POS] = earth.lla_difference_ned(solution.lla, lla_t)
+    np.subtract(solution.vel_n, vel_t, out=nav[:, VEL])
+    nav[:, ATT] = small_angle_error(C_e, euler_to_dcm(rph_t))
+    nav[~valid, ATT] = np.nan
+    drph = wrap_angle(rph_e - rph_t)
+    drph[~valid] = np.nan
     rows = solution.epoch_rows
     state = true_sensor_state(solution, scenario, idx[rows])
     state -= solution.sensor[rows]
     state[:, NAV] = nav[rows]
-    return Errors(solution.time, nav, np.where(valid[:, None], drph, np.nan), state, valid)
+    return Errors(solution.time, nav, drph, state, valid)
 
 
 def nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
     """NEES ``e^T P^-1 e`` (m,) for errors (m, k) and covariances (m, k, k) (any strides,
     e.g. a block view of the stored P): per record the Cholesky factor ``P = L L^T`` and
-    ``|L^-1 e|^2`` by forward substitution, compiled, with no temporaries.
+    ``|L^-1 e|^2`` by forward substitution, compiled (:func:`_nees_kernel`).
 
     NaN where P is not positive definite (e.g. a zero initial covariance at t = 0) or the
     error is not finite."""
@@ -183,39 +196,66 @@ def nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+NEES_BLOCK = 32
+"""Records :func:`_nees_kernel` factors in lockstep (its innermost loops run over them)."""
+
+
+@njit(cache=True, error_model="numpy")
 def _nees_kernel(err, P, out):
-    """The kernel of :func:`nees` (Cholesky-Banachiewicz, row by row)."""
+    """The kernel of :func:`nees`: the Cholesky factor row by row (Cholesky-Banachiewicz)
+    and the forward substitution, for :data:`NEES_BLOCK` records at a time in lockstep.
+
+    ``L[i, j, b]`` is element (i, j) of record b's factor: every innermost loop runs over
+    the records of the block, which the compiler vectorises, while each record sees exactly
+    the operations, in the order, of a factorisation of its own (bit for bit the same
+    result). A record whose pivot is not positive (or NaN) is marked and carries on with a
+    unit pivot, so no division by zero occurs; its NEES is NaN."""
     m, k = err.shape
-    L = np.empty((k, k))
-    y = np.empty(k)
-    for r in range(m):
-        ok = True
+    B = NEES_BLOCK
+    L = np.empty((k, k, B))
+    y = np.empty((k, B))
+    acc = np.empty(B)
+    bad = np.empty(B, np.bool_)
+    for r0 in range(0, m, B):
+        nb = min(B, m - r0)
         for i in range(k):
             for j in range(i + 1):
-                s = P[r, i, j]
-                for q in range(j):
-                    s -= L[i, q] * L[j, q]
-                if i == j:
-                    if not s > 0.0:      # also false for NaN
-                        ok = False
-                        break
-                    L[i, i] = math.sqrt(s)
-                else:
-                    L[i, j] = s / L[j, j]
-            if not ok:
-                break
-        if not ok:
-            out[r] = np.nan
-            continue
-        acc = 0.0
+                Lij = L[i, j]
+                for b in range(nb):
+                    Lij[b] = P[r0 + b, i, j]
+        bad[:] = False
         for i in range(k):
-            s = err[r, i]
+            for j in range(i + 1):
+                Lij = L[i, j]
+                for q in range(j):
+                    Liq, Ljq = L[i, q], L[j, q]
+                    for b in range(nb):
+                        Lij[b] -= Liq[b] * Ljq[b]
+                if i == j:
+                    for b in range(nb):
+                        if not Lij[b] > 0.0:      # also false for NaN
+                            bad[b] = True
+                            Lij[b] = 1.0
+                        Lij[b] = math.sqrt(Lij[b])
+                else:
+                    Ljj = L[j, j]
+                    for b in range(nb):
+                        Lij[b] = Lij[b] / Ljj[b]
+        acc[:] = 0.0
+        for i in range(k):
+            yi = y[i]
+            for b in range(nb):
+                yi[b] = err[r0 + b, i]
             for q in range(i):
-                s -= L[i, q] * y[q]
-            y[i] = s / L[i, i]
-            acc += y[i] * y[i]
-        out[r] = acc
+                Liq, yq = L[i, q], y[q]
+                for b in range(nb):
+                    yi[b] -= Liq[b] * yq[b]
+            Lii = L[i, i]
+            for b in range(nb):
+                yi[b] = yi[b] / Lii[b]
+                acc[b] += yi[b] * yi[b]
+        for b in range(nb):
+            out[r0 + b] = np.nan if bad[b] else acc[b]
 
 
 def nav_nees(solution, err: Errors) -> np.ndarray:
@@ -254,11 +294,19 @@ def nis(solution, velocity: bool = False) -> np.ndarray:
     return out
 
 
+def chi2_quantile(p: float, dof: float) -> float:
+    """The ``p`` quantile of the chi-square distribution with ``dof`` degrees of freedom,
+    ``2 P^-1(dof / 2, p)`` with ``P`` the regularised lower incomplete gamma function: the
+    same bits as ``scipy.stats.chi2.ppf``, without importing ``scipy.stats`` (half a second
+    in every worker process of a study)."""
+    return float(2.0 * special.gammaincinv(dof / 2.0, p))
+
+
 def chi2_band(n_runs: int, dof: int, level: float = 0.95) -> tuple[float, float]:
     """Two-sided band of ANEES = mean over n_runs of NEES / dof [1]_."""
     a = (1 - level) / 2
     nd = n_runs * dof
-    return stats.chi2.ppf(a, nd) / nd, stats.chi2.ppf(1 - a, nd) / nd
+    return chi2_quantile(a, nd) / nd, chi2_quantile(1 - a, nd) / nd
 
 
 def euler_sigma(solution) -> np.ndarray:
@@ -272,14 +320,45 @@ def euler_sigma(solution) -> np.ndarray:
                 [-sin psi,            cos psi,             0],
                 [tan theta cos psi,   tan theta sin psi,   1]]
     """
-    rph = dcm_to_euler(np.nan_to_num(solution.C_bn))
+    return _euler_sigma(_attitude(solution)[1], solution.P_att)
+
+
+def _euler_sigma(rph: np.ndarray, P_att: np.ndarray) -> np.ndarray:
+    """:func:`euler_sigma` from the estimated Euler angles (m, 3)."""
     th, ps = rph[:, PITCH], rph[:, HEADING]
-    c, s_, ct, tt = np.cos(ps), np.sin(ps), np.cos(th), np.tan(th)
-    z, one = np.zeros_like(th), np.ones_like(th)
-    Ei = np.stack([np.stack([c / ct, s_ / ct, z], -1),
-                   np.stack([-s_, c, z], -1),
-                   np.stack([tt * c, tt * s_, one], -1)], -2)
-    return np.sqrt(np.einsum("kij,kjl,kil->ki", Ei, solution.P_att, Ei))
+    return _euler_sigma_kernel(np.cos(ps), np.sin(ps), np.cos(th), np.tan(th), P_att)
+
+
+@njit(cache=True)
+def _euler_sigma_kernel(c, s, ct, tt, P):
+    """``sqrt((E^-1 P E^-T)_ii)`` (m, 3) of :func:`euler_sigma` per record, from the cosine
+    and sine of the heading and the cosine and tangent of the pitch. Every term is formed,
+    zeros of ``E^-1`` included, so a NaN anywhere in ``P`` gives NaN, as a matrix product
+    does."""
+    out = np.empty((P.shape[0], 3))
+    E = np.zeros((3, 3))
+    E[2, 2] = 1.0
+    for k in range(P.shape[0]):
+        E[0, 0], E[0, 1] = c[k] / ct[k], s[k] / ct[k]
+        E[1, 0], E[1, 1] = -s[k], c[k]
+        E[2, 0], E[2, 1] = tt[k] * c[k], tt[k] * s[k]
+        for i in range(3):
+            v = 0.0
+            for j in range(3):
+                for m in range(3):
+                    v += E[i, j] * P[k, j, m] * E[i, m]
+            out[k, i] = math.sqrt(v)
+    return out
+
+
+@njit(cache=True)
+def _norm3(x):
+    """Row norms (m,) of 3-vectors (m, 3), any strides: ``np.linalg.norm(x, axis=1)`` to the
+    bit (the squares summed in the same order), compiled, without its temporaries."""
+    out = np.empty(x.shape[0])
+    for k in range(x.shape[0]):
+        out[k] = math.sqrt(x[k, 0] * x[k, 0] + x[k, 1] * x[k, 1] + x[k, 2] * x[k, 2])
+    return out
 
 
 def _finite(x) -> np.ndarray:
@@ -346,9 +425,11 @@ def outage_table(t_rel: np.ndarray, err: Errors, gaps: np.ndarray, tol: float) -
     and pitch ``level_max_deg`` and of heading ``heading_max_deg`` (the worst error of a
     smoothed pass is inside a gap, not at its end). A gap with no valid record inside gets
     NaN errors."""
+    if not len(gaps):
+        return []
     which = _in_gaps(t_rel, gaps, tol)
-    pos3 = np.linalg.norm(err.nav[:, POS], axis=1)
-    vel3 = np.linalg.norm(err.nav[:, VEL], axis=1)
+    pos3 = _norm3(err.nav[:, POS])
+    vel3 = _norm3(err.nav[:, VEL])
     level = np.abs(err.rph[:, :HEADING]).max(axis=1) * RAD2DEG
     heading = np.abs(err.rph[:, HEADING]) * RAD2DEG
     rows = []
@@ -385,13 +466,15 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
     start), ``outages`` (one row per gap, :func:`outage_table`) and ``rph_sigma`` (m, 3), the
     Euler-angle sigmas of every record (:func:`euler_sigma`).
     """
-    err = errors(solution, scenario)
+    C_e, rph_e = _attitude(solution)
+    err = _errors(solution, scenario, C_e, rph_e)
     t0 = scenario.time[0]
     t_rel = err.time - t0
     w = (t_rel >= skip_s) & err.valid
     e_nav = nav_nees(solution, err)
-    sig = np.sqrt(solution.var[:, :6])  # position and velocity sds
-    esig = euler_sigma(solution)
+    sig = np.sqrt(solution.var[w, :6])  # position and velocity sds, scored records
+    esig = _euler_sigma(rph_e, solution.P_att)
+    esig_w = esig[w]
     nis_v = nis(solution)
     nis_vel = nis(solution, velocity=True)
     nis_ok = np.isfinite(nis_v)
@@ -399,8 +482,8 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
     tol = 0.5 * float(np.median(np.diff(scenario.time[:1000])))
     outside = _in_gaps(t_rel, gaps, tol) < 0
     nav, rph = err.nav[w], err.rph[w]
-    pos3 = np.linalg.norm(nav[:, POS], axis=1)
-    vel3 = np.linalg.norm(nav[:, VEL], axis=1)
+    pos3 = _norm3(nav[:, POS])
+    vel3 = _norm3(nav[:, VEL])
     gap = ~outside[w]
     outages = outage_table(t_rel, err, gaps, tol)
     row = {
@@ -415,13 +498,13 @@ def run_metrics(solution, scenario, skip_s: float = 0.0) -> tuple[dict, dict]:
         "nis": _mean(nis_v) / 3,
         "nis_vel": _mean(nis_vel) / 3,
         "nees_full": _mean(full_nees(solution, err)[w]) / solution.model.n_states,
-        "pos_sd_m": _mean(np.linalg.norm(sig[w][:, POS], axis=1)),
-        "vel_sd_mps": _mean(np.linalg.norm(sig[w][:, VEL], axis=1)),
-        "roll_sd_deg": _mean(esig[w, ROLL]) * RAD2DEG,
-        "pitch_sd_deg": _mean(esig[w, PITCH]) * RAD2DEG,
-        "heading_sd_deg": _mean(esig[w, HEADING]) * RAD2DEG,
-        "innov_rms_m": _rms(np.linalg.norm(solution.innovation[nis_ok], axis=1)),
-        "resid_rms_m": _rms(np.linalg.norm(solution.residual[nis_ok], axis=1)),
+        "pos_sd_m": _mean(_norm3(sig[:, POS])),
+        "vel_sd_mps": _mean(_norm3(sig[:, VEL])),
+        "roll_sd_deg": _mean(esig_w[:, ROLL]) * RAD2DEG,
+        "pitch_sd_deg": _mean(esig_w[:, PITCH]) * RAD2DEG,
+        "heading_sd_deg": _mean(esig_w[:, HEADING]) * RAD2DEG,
+        "innov_rms_m": _rms(_norm3(solution.innovation[nis_ok])),
+        "resid_rms_m": _rms(_norm3(solution.residual[nis_ok])),
         "gnss_epochs": int(np.sum(nis_ok)),
         "outage_s": float(np.sum(gaps[:, 1] - gaps[:, 0])),
         "aided_pos_rms_m": _rms(pos3[~gap]),
@@ -522,7 +605,7 @@ def consistency_verdict(solution, series: dict, skip_s: float = 0.0) -> Verdict:
     nees_v = np.asarray(series["nees_nav"], float)[t >= skip_s] * N_NAV
     nees_v = nees_v[np.isfinite(nees_v)]
     if nees_v.size:
-        q = float(stats.chi2.ppf(NEES_EPOCH_LEVEL, N_NAV))
+        q = chi2_quantile(NEES_EPOCH_LEVEL, N_NAV)
         frac = float(np.mean(nees_v > q))
         if frac > NEES_MAX_FRACTION:
             failed.append(f"NEES: {100 * frac:.3g} % of {nees_v.size} epochs above the "

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from ..base import earth
 from ..base.records import GnssMeasurements
@@ -150,6 +151,20 @@ def antenna_velocity(m, lever_arm_b) -> np.ndarray:
     return m.vel_n + np.einsum("kij,kj->ki", C, np.cross(omega_eb, np.asarray(lever_arm_b, float)))
 
 
+@njit(cache=True)
+def _gauss_markov(a, w):
+    """Stationary first-order Gauss-Markov errors (g, 3) at uneven epochs:
+    ``x_0 = w_0``, ``x_k = a_k x_{k-1} + sqrt(1 - a_k^2) w_k`` with ``a_k`` (g,) the decay
+    over the interval before epoch k and ``w`` (g, 3) the scaled driving noise."""
+    x = np.empty_like(w)
+    x[0] = w[0]
+    for k in range(1, len(w)):
+        c = math.sqrt(1 - a[k] * a[k])
+        for i in range(3):
+            x[k, i] = a[k] * x[k - 1, i] + c * w[k, i]
+    return x
+
+
 def simulate(trajectory, spec: GnssSpec, rng: np.random.Generator, lever_arm_b=None,
              t0=None, t1=None) -> GnssMeasurements:
     """Noisy antenna positions (and velocities with ``spec.velocity``) along a trajectory
@@ -169,13 +184,9 @@ def simulate(trajectory, spec: GnssSpec, rng: np.random.Generator, lever_arm_b=N
     err = rng.standard_normal((len(t), 3)) * sd
     gm_sd = np.asarray(spec.gm_sd_ned, float)
     if np.any(gm_sd > 0):
-        a = np.exp(-np.diff(t, prepend=t[0]) / spec.gm_tau_s)[:, None]
+        a = np.exp(-np.diff(t, prepend=t[0]) / spec.gm_tau_s)
         w = rng.standard_normal((len(t), 3)) * gm_sd
-        x = np.empty_like(w)
-        x[0] = w[0]
-        for k in range(1, len(t)):
-            x[k] = a[k] * x[k - 1] + np.sqrt(1 - a[k] ** 2) * w[k]
-        err += x
+        err += _gauss_markov(a, w)
     vel = None
     if sd_vel is not None:
         vel = antenna_velocity(m, lever) + rng.standard_normal((len(t), 3)) * sd_vel

@@ -98,82 +98,97 @@ class ImuErrors:
     accel: SensorErrors
 
 
+@njit(cache=True)
+def _first_order(rng, a, c, prev, first, out):
+    """Continue ``x_k = a x_{k-1} + c z_k`` into ``out`` (m, 3), ``z_k`` from ``rng`` row by
+    row: a random walk (``a`` = 1) or a Gauss-Markov process; ``prev`` (3,) holds the last
+    value and is updated. With ``first``, row 0 is ``prev`` itself (the start, no draw). The
+    state is kept in locals: the generator is an opaque call the compiler cannot see past."""
+    p0, p1, p2 = prev[0], prev[1], prev[2]
+    k0 = 0
+    if first:
+        out[0, 0], out[0, 1], out[0, 2] = p0, p1, p2
+        k0 = 1
+    for k in range(k0, out.shape[0]):
+        p0 = a * p0 + c * rng.standard_normal()
+        p1 = a * p1 + c * rng.standard_normal()
+        p2 = a * p2 + c * rng.standard_normal()
+        out[k, 0], out[k, 1], out[k, 2] = p0, p1, p2
+    prev[0], prev[1], prev[2] = p0, p1, p2
+
+
 class _RandomWalk:
     """Random walk with PSD ``q`` in consecutive chunks: ``x_0 = x0``, ``x_k = x_{k-1} + s_k``,
-    ``s_k ~ N(0, q dt)``; one (m, 3) draw per chunk (m - 1 for the first), so the sequence does
-    not depend on the chunk sizes."""
+    ``s_k ~ N(0, q dt)``; the steps are drawn row after row (none for ``x_0``), so the
+    sequence does not depend on the chunk sizes."""
 
     def __init__(self, q: float, dt: float, rng: np.random.Generator, x0=None):
         self.sd = math.sqrt(q * dt)
         self.rng = rng
-        self.x0 = np.zeros(3) if x0 is None else np.asarray(x0, float)
-        self.last: np.ndarray | None = None
+        self.last = np.zeros(3) if x0 is None else np.array(x0, float)  # x0 until started
+        self.started = False
 
-    def next(self, m: int) -> np.ndarray:
-        x = np.empty((m, 3))
+    def fill(self, x: np.ndarray) -> None:
+        """Write the next ``len(x)`` values into ``x`` (m, 3)."""
         if self.sd == 0:
-            x[:] = self.x0
-            return x
-        if self.last is None:
-            x[0] = self.x0
-            self.rng.standard_normal(out=x[1:])
-            x[1:] *= self.sd
-        else:
-            self.rng.standard_normal(out=x)
-            x *= self.sd
-            x[0] += self.last
-        np.cumsum(x, axis=0, out=x)
-        self.last = x[-1].copy()
-        return x
+            x[:] = self.last
+            return
+        _first_order(self.rng, 1.0, self.sd, self.last, not self.started, x)
+        self.started = True
 
 
 class _GaussMarkov:
     """First-order Gauss-Markov in consecutive chunks: ``x_0 = x0``,
-    ``x_k = a x_{k-1} + w_k``, ``a = exp(-dt/tau)``, ``Var w = sd^2 (1 - a^2)``; the filter
-    state (``a`` times the last value) is carried to the next chunk."""
+    ``x_k = a x_{k-1} + w_k``, ``a = exp(-dt/tau)``, ``Var w = sd^2 (1 - a^2)``; the last
+    value is carried to the next chunk."""
 
     def __init__(self, sd: float, tau: float, dt: float, rng: np.random.Generator, x0):
         self.sd = sd
         self.a = math.exp(-dt / tau)
         self.c = sd * math.sqrt(-math.expm1(-2 * dt / tau))  # sd sqrt(1 - a^2)
         self.rng = rng
-        self.x0 = np.asarray(x0, float)
-        self.last: np.ndarray | None = None
+        self.last = np.array(x0, float)  # x0 until started
+        self.started = False
 
-    def next(self, m: int) -> np.ndarray:
+    def fill(self, x: np.ndarray) -> None:
+        """Write the next ``len(x)`` values into ``x`` (m, 3)."""
         if self.sd == 0:
-            return np.zeros((m, 3))
-        from scipy.signal import lfilter
-
-        w = np.empty((m, 3))
-        if self.last is None:
-            w[0] = self.x0
-            self.rng.standard_normal(out=w[1:])
-            w[1:] *= self.c
-            zi = np.zeros((1, 3))
-        else:
-            self.rng.standard_normal(out=w)
-            w *= self.c
-            zi = self.a * self.last[None, :]
-        x, _ = lfilter([1.0], [1.0, -self.a], w, axis=0, zi=zi)
-        self.last = x[-1].copy()
-        return x
-
-
-_NO_NOISE = np.zeros((0, 3))
+            x[:] = 0.0
+            return
+        _first_order(self.rng, self.a, self.c, self.last, not self.started, x)
+        self.started = True
 
 
 @njit(cache=True)
-def _measure(x, A, const, rw, gm, dt, w, white, out):
-    """``out = x A^T + (const + rw + gm) dt + white w`` row by row (``w`` empty: no noise);
-    one pass, and a row's value does not depend on how the record is chunked."""
-    noise = w.shape[0] > 0
+def _measure(x, A, const, rw, gm, dt, rng, white, quantum, state, out):
+    """``out = x A^T + (const + rw + gm) dt + white z`` row by row (``z`` drawn from ``rng``
+    row by row, none when ``white`` is 0), then, with ``quantum`` > 0, the difference of the
+    quantised running sum: ``state`` (2, 3) holds the running sum of the unquantised values
+    and its last quantised value, updated, so a row's value does not depend on how the
+    record is chunked. The deterministic part goes first, over the whole chunk, where no
+    generator call stands between the loads and the arithmetic, with ``A`` and ``const`` in
+    locals (``out`` might alias them as far as the compiler knows)."""
+    a00, a01, a02 = A[0, 0], A[0, 1], A[0, 2]
+    a10, a11, a12 = A[1, 0], A[1, 1], A[1, 2]
+    a20, a21, a22 = A[2, 0], A[2, 1], A[2, 2]
+    c0, c1, c2 = const[0], const[1], const[2]
+    for k in range(x.shape[0]):
+        x0, x1, x2 = x[k, 0], x[k, 1], x[k, 2]
+        out[k, 0] = x0 * a00 + x1 * a01 + x2 * a02 + (c0 + rw[k, 0] + gm[k, 0]) * dt
+        out[k, 1] = x0 * a10 + x1 * a11 + x2 * a12 + (c1 + rw[k, 1] + gm[k, 1]) * dt
+        out[k, 2] = x0 * a20 + x1 * a21 + x2 * a22 + (c2 + rw[k, 2] + gm[k, 2]) * dt
+    if white == 0 and quantum == 0:
+        return
     for k in range(x.shape[0]):
         for i in range(3):
-            v = x[k, 0] * A[i, 0] + x[k, 1] * A[i, 1] + x[k, 2] * A[i, 2]
-            v += (const[i] + rw[k, i] + gm[k, i]) * dt
-            if noise:
-                v += w[k, i] * white
+            v = out[k, i]
+            if white > 0:
+                v += rng.standard_normal() * white
+            if quantum > 0:
+                state[0, i] = state[0, i] + v
+                q = np.rint(state[0, i] / quantum) * quantum
+                v = q - state[1, i]
+                state[1, i] = q
             out[k, i] = v
 
 
@@ -190,22 +205,11 @@ class _Measure:
         self.white = spec.white * math.sqrt(dt)
         self.quantum = spec.quantum
         self.rng = rng
-        self.sum = np.zeros(3)  # running sum of the unquantised increments
-        self.q_last = np.zeros(3)  # its quantised value at the last sample
+        self.state = np.zeros((2, 3))  # the running sum and its last quantised value
 
     def __call__(self, x: np.ndarray, rw: np.ndarray, gm: np.ndarray, out: np.ndarray) -> None:
-        w = self.rng.standard_normal(out.shape) if self.white > 0 else _NO_NOISE
-        _measure(x, self.A, self.const, rw, gm, self.dt, w, self.white, out)
-        if self.quantum > 0:
-            out[0] += self.sum
-            s = np.cumsum(out, axis=0)
-            self.sum = s[-1].copy()
-            s /= self.quantum
-            np.round(s, out=s)
-            s *= self.quantum
-            np.subtract(s[1:], s[:-1], out=out[1:])
-            out[0] = s[0] - self.q_last
-            self.q_last = s[-1].copy()
+        _measure(x, self.A, self.const, rw, gm, self.dt, self.rng, self.white, self.quantum,
+                 self.state, out)
 
 
 def _streams(rng: np.random.Generator) -> list[np.random.Generator]:
@@ -228,7 +232,10 @@ def _constants(spec: SensorSpec, rng: np.random.Generator):
 def random_walk(n: int, q: float, dt: float, rng: np.random.Generator, x0=None) -> np.ndarray:
     """Random walk (n, 3) with PSD ``q`` (variance ``q dt`` per step), starting at ``x0``
     (zero by default); draws ``n - 1`` steps from ``rng`` (none if ``q`` is zero)."""
-    return _RandomWalk(q, dt, rng, x0).next(n) if n else np.zeros((0, 3))
+    x = np.empty((n, 3))
+    if n:
+        _RandomWalk(q, dt, rng, x0).fill(x)
+    return x
 
 
 def gauss_markov(n: int, sd: float, tau: float, dt: float, rng: np.random.Generator,
@@ -240,7 +247,10 @@ def gauss_markov(n: int, sd: float, tau: float, dt: float, rng: np.random.Genera
         return np.zeros((n, 3))
     if x0 is None:
         x0 = rng.standard_normal(3) * sd
-    return _GaussMarkov(sd, tau, dt, rng, x0).next(n) if n else np.zeros((0, 3))
+    x = np.empty((n, 3))
+    if n:
+        _GaussMarkov(sd, tau, dt, rng, x0).fill(x)
+    return x
 
 
 def draw_errors(spec: SensorSpec, n: int, dt: float, rng: np.random.Generator) -> SensorErrors:
@@ -292,17 +302,23 @@ def _simulate_triad(x: np.ndarray, spec: SensorSpec, dt: float, rng: np.random.G
     r_const, r_rw, r_gm, r_white = _streams(rng)
     const, scale, M, gm0 = _constants(spec, r_const)
     rows = n if keep is None else len(keep)
-    err = SensorErrors(const, np.zeros((rows, 3)), np.zeros((rows, 3)), scale, M, keep)
+    err = SensorErrors(const, np.empty((rows, 3)), np.empty((rows, 3)), scale, M, keep)  # all written
     rw_proc = _RandomWalk(spec.rw**2, dt, r_rw)
     gm_proc = _GaussMarkov(spec.gm_sd, spec.gm_tau, dt, r_gm, gm0)
     measure = _Measure(err, spec, dt, r_white)
     out = np.empty((n, 3))
+    # Kept at every interval, the processes go straight into the errors; else into two
+    # chunk buffers, reused (writing fresh pages costs several times writing warm ones).
+    buffers = np.empty((2, 0 if keep is None else min(chunk, n), 3))
     for s in range(0, n, chunk):
         e = min(s + chunk, n)
-        rw, gm = rw_proc.next(e - s), gm_proc.next(e - s)
         if keep is None:
-            err.bias_rw[s:e], err.bias_gm[s:e] = rw, gm
+            rw, gm = err.bias_rw[s:e], err.bias_gm[s:e]
         else:
+            rw, gm = buffers[0, :e - s], buffers[1, :e - s]
+        rw_proc.fill(rw)
+        gm_proc.fill(gm)
+        if keep is not None:
             i0, i1 = np.searchsorted(keep, [s, e])
             err.bias_rw[i0:i1], err.bias_gm[i0:i1] = rw[keep[i0:i1] - s], gm[keep[i0:i1] - s]
         measure(x[s:e], rw, gm, out[s:e])

@@ -7,8 +7,10 @@ never depend on worker count, backend or the order runs are computed in. Every f
 run on a scenario sees the same measurements (common random numbers).
 
 The exact increments of the truth trajectory do not depend on the seed and are cached per
-process (:func:`truth_for`). A scenario built for a study keeps its truth (trajectory and
-sensor errors) only at the samples the runs are scored at (``rate_hz`` of :func:`build`,
+process (:func:`truth_for`); so, for a flight whose increments are cached, are the records
+of a study's rate and the truth at them, since the GNSS epochs do not depend on the seed
+either (each scenario gets copies). A scenario built for a study keeps its truth (trajectory
+and sensor errors) only at the samples the runs are scored at (``rate_hz`` of :func:`build`,
 :func:`insim.base.records.record_indices`), so the memory of a long flight is the measured
 increments plus a 10 Hz record, not the truth at the IMU rate.
 """
@@ -21,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..base import earth
-from ..base.records import Measurements, pack, record_indices
+from ..base.records import Measurements, pack, record_indices, unique_sorted
 from ..base.rotations import euler_to_dcm, rotvec_to_dcm
 from ..base.sensors import ImuSpec
 from . import gnss, imu
@@ -95,6 +97,19 @@ class Reference:
                              "(build the scenario with the study's record rate)")
         return r
 
+    def truth_at(self, index) -> Truth:
+        """The truth (no increments) at IMU sample indices ``index``: ``truth`` itself when
+        they are its own samples, as for a filter run at the record rate it was built at (no
+        copy), else its :meth:`rows`. ValueError for a reference without truth."""
+        index = np.asarray(index, np.int64)
+        t = self.truth
+        if t is None:
+            raise ValueError("the reference holds no truth (a log replayed without one)")
+        if self.index is not None and np.array_equal(index, self.index):
+            return t
+        r = self.rows(index)
+        return Truth(t.time[r], t.lla[r], t.vel_n[r], t.rph[r], None, None)
+
 
 @dataclass
 class Scenario:
@@ -148,6 +163,12 @@ def _increments(traj: TrajectorySpec, rate_hz: float) -> ExactIncrements:
 _cached_increments = functools.lru_cache(maxsize=2)(_increments)
 
 
+def _cacheable(trajectory, rate_hz: float) -> bool:
+    """Whether a flight at the IMU rate ``rate_hz`` is short enough for the per-process
+    caches (:data:`CACHE_MAX_SAMPLES`)."""
+    return (trajectory.end_time - trajectory.start_time) * rate_hz <= CACHE_MAX_SAMPLES
+
+
 def truth_for(spec: ScenarioSpec) -> tuple:
     """``(trajectory, ExactIncrements)`` of a spec: the trajectory is built once per
     process, the increments too unless the flight is longer than :data:`CACHE_MAX_SAMPLES`
@@ -155,10 +176,40 @@ def truth_for(spec: ScenarioSpec) -> tuple:
     :func:`truth_at`)."""
     trajectory = _trajectory(spec.trajectory)
     rate = float(spec.imu_rate_hz)
-    samples = (trajectory.end_time - trajectory.start_time) * rate
-    if samples <= CACHE_MAX_SAMPLES:
+    if _cacheable(trajectory, rate):
         return trajectory, _cached_increments(spec.trajectory, rate)
     return trajectory, _increments(spec.trajectory, rate)
+
+
+def _records(trajectory, time: np.ndarray, gnss_time: np.ndarray, rate_hz: float) -> tuple:
+    """``(index, epoch, keep, truth)`` of a run recorded at ``rate_hz`` with GNSS epochs at
+    ``gnss_time``: its records and epoch mask (:func:`insim.base.records.record_indices`),
+    the IMU intervals ending at them (where the sensor errors are kept) and the truth there."""
+    index, epoch = record_indices(time, gnss_time, rate_hz)
+    return index, epoch, unique_sorted(np.maximum(index - 1, 0)), truth_at(trajectory, time, index)
+
+
+@functools.lru_cache(maxsize=2)
+def _cached_records(traj: TrajectorySpec, imu_rate_hz: float, gnss_time: bytes,
+                    rate_hz: float) -> tuple:
+    """:func:`_records` of a flight whose increments are cached, by the bytes of its GNSS
+    epochs: like the increments they depend on neither the seed nor the run."""
+    return _records(_trajectory(traj), _cached_increments(traj, imu_rate_hz).time,
+                    np.frombuffer(gnss_time), rate_hz)
+
+
+def _records_for(spec: ScenarioSpec, trajectory, time: np.ndarray, gnss_time: np.ndarray,
+                rate_hz: float) -> tuple:
+    """:func:`_records` of a spec's flight (its trajectory and IMU sample times ``time``):
+    from the per-process cache when its increments are cached (as copies, so no two
+    scenarios share an array), else computed."""
+    rate = float(spec.imu_rate_hz)
+    if not _cacheable(trajectory, rate):
+        return _records(trajectory, time, gnss_time, rate_hz)
+    index, epoch, keep, t = _cached_records(spec.trajectory, rate,
+                                            np.asarray(gnss_time, float).tobytes(), float(rate_hz))
+    return (index.copy(), epoch.copy(), keep.copy(),
+            Truth(t.time.copy(), t.lla.copy(), t.vel_n.copy(), t.rph.copy(), None, None))
 
 
 def truth_at(trajectory, time: np.ndarray, index: np.ndarray) -> Truth:
@@ -194,10 +245,12 @@ def build(spec: ScenarioSpec, seed: int, run: int, rate_hz: float | None = None)
     lever = nominal + r_init.standard_normal(3) * spec.lever_arm_sd
     meas = gnss.simulate(trajectory, spec.gnss, r_gnss, lever_arm_b=lever,
                          t0=time[0], t1=time[-1])
-    index, epoch = (None, None) if rate_hz is None else record_indices(time, meas.time, rate_hz)
-    keep = None if index is None else np.unique(np.maximum(index - 1, 0))
+    if rate_hz is None:
+        index = epoch = keep = None
+        truth = truth_at(trajectory, time, np.arange(len(time)))
+    else:
+        index, epoch, keep, truth = _records_for(spec, trajectory, time, meas.time, rate_hz)
     dtheta, dv, errors = imu.simulate(exact.dtheta, exact.dv, spec.imu, exact.dt, r_imu, keep=keep)
-    truth = truth_at(trajectory, time, np.arange(len(time)) if index is None else index)
     init_error = r_init.standard_normal(9) * np.asarray(spec.nav_sd, float)
     nav0 = perturb_nav(truth.lla[0], truth.vel_n[0], euler_to_dcm(truth.rph[0]), init_error)
     return Scenario(spec, seed, run, Measurements(time, dtheta, dv, meas, nominal, nav0),

@@ -18,7 +18,6 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numba import njit
-from scipy.optimize import brentq
 
 from ..base import earth
 from ..base.rotations import wrap_angle
@@ -302,6 +301,8 @@ class SurveyStrips:
         if abs(miss(lo)) < 1e-6 or miss(lo) * miss(hi) > 0:
             x = lo if abs(miss(lo)) < abs(miss(hi)) else hi
         else:
+            from scipy.optimize import brentq  # on use: scipy.optimize is slow to import
+
             x = brentq(miss, lo, hi, xtol=1e-10)
         pieces = build(x)
         return pieces, self._displacement(pieces)[0] * direction
