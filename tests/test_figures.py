@@ -8,7 +8,7 @@ import pytest
 from hydra import compose, initialize_config_module
 
 from insim.analysis import metrics
-from insim.experiments import config, montecarlo, plots
+from insim.experiments import config, montecarlo, plots, tasks
 from insim.navigation import ekf
 from insim.simulation import replay, scenario, trajectory
 
@@ -38,7 +38,7 @@ def solved(spec):
     for name, model in spec.models.items():
         sol = ekf.run(model, sc.measurements, cov_every=spec.cov_every)
         _, ser = metrics.run_metrics(sol, sc, spec.skip_s)
-        out[name] = sol, montecarlo._series(sol, sc, ser, full=True, track=False)
+        out[name] = sol, tasks._series(sol, sc, ser, full=True, track=False)
     return sc, out
 
 
@@ -288,6 +288,49 @@ def test_thinning_keeps_extremes_and_breaks():
     assert np.isnan(yy).any()
     tb, lo, hi = plots.thin_band(t, -np.abs(y), np.abs(y), bins=500)
     assert np.nanmax(hi) == np.nanmax(np.abs(y)) and tb[0] == t[0] and tb[-1] == t[-1]
+    assert len(tb) == 500 + 1 + 1 and np.isnan(hi).sum() == 1  # a vertex a bin, one break
+    ok = np.isfinite(y)  # the straight edges between the vertices hold every sample
+    edge = np.interp(t, tb[np.isfinite(hi)], hi[np.isfinite(hi)])
+    assert np.all(np.abs(y[ok]) <= edge[ok])
+
+
+def test_band_is_fill_between_without_its_autoscale():
+    """fill_band draws fill_between's polygons (one per finite run) and the view takes the
+    band in when drawn, as fill_between's would."""
+    from matplotlib.figure import Figure
+
+    t = np.arange(10.0)
+    lo, hi = -1.0 - t, 1.0 + t**2
+    lo[4] = np.nan
+    a, b = Figure().subplots(1, 2, sharey=True)
+    ours = plots.fill_band(a, t, lo, hi, color="r", alpha=0.5)
+    theirs = b.fill_between(t, lo, hi, color="r", alpha=0.5, lw=0)
+    for p, q in zip(ours.get_paths(), theirs.get_paths(), strict=True):
+        np.testing.assert_array_equal(p.vertices, q.vertices)
+    assert a.get_ylim() == b.get_ylim() and a.get_xlim() == b.get_xlim()
+
+
+def test_saved_figure_is_what_savefig_draws(tmp_path):
+    """save (ticks fixed, layout solved once for PNG and PDF) writes the pixels a plain
+    savefig at 150 dpi writes, and leaves the figure as it was."""
+    from matplotlib.layout_engine import ConstrainedLayoutEngine
+    from PIL import Image
+
+    t = np.linspace(0.0, 600.0, 6001)
+    sd = np.c_[1 + t / 100, 2 + np.sin(t / 50), 0.5 + 0 * t]
+
+    def make():
+        return plots.sigma_figure(t, {"m12": sd, "m15": 1.01 * sd}, "[m]", "sd",
+                                  gaps=[[200.0, 260.0]], turns=[[100.0, 130.0]])
+
+    fig = make()
+    plots.save(fig, tmp_path / "ours")
+    make().savefig(tmp_path / "plain.png", dpi=150)
+    ours, plain = (np.asarray(Image.open(tmp_path / f"{n}.png")) for n in ("ours", "plain"))
+    np.testing.assert_array_equal(ours, plain)
+    assert (tmp_path / "ours.pdf").stat().st_size > 10_000
+    assert isinstance(fig.get_layout_engine(), ConstrainedLayoutEngine)
+    assert type(fig.axes[0].xaxis.get_major_locator()) is plots.style.HouseLocator
 
 
 def test_zero_test_shows_its_closure_not_km_sigmas():

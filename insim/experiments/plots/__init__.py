@@ -1,6 +1,7 @@
 """Figures: matplotlib's object API only (no pyplot state leaks between figures).
 
-Every function returns a :class:`matplotlib.figure.Figure`; :func:`save` writes PNG and PDF.
+Every function returns a :class:`matplotlib.figure.Figure`; :func:`save` writes PNG and PDF
+(drawn :func:`frozen`: ticks fixed and the layout solved once for both).
 :func:`study_figures` draws the standard set of a Monte Carlo study from its stored results
 and tables alone: the figures draw what they are handed and never rebuild a truth or re-read
 a log (the flight figure, and the turns shaded on every time axis, use the track that run
@@ -44,6 +45,8 @@ from .style import (
     break_at_gaps,
     envelope,
     figure_grid,
+    fill_band,
+    frozen,
     inside,
     model_color,
     save,
@@ -58,6 +61,7 @@ from .style import (
 __all__ = ["DIST_METRICS", "ERROR_FIGURES", "FRD", "GAP_COLOR", "MODEL_COLORS", "NED", "RPH",
            "SENSOR_FIGURES", "STYLE", "TURN_COLOR", "Figure", "break_at_gaps", "closure_figure",
            "components_figure", "distribution_figure", "draw", "envelope", "figure_grid", "figure_workers",
+           "fill_band", "frozen",
            "inside", "model_color", "model_figure_jobs", "model_figures", "nees_figure",
            "normalised_figure", "passes_figure", "passes_figure_jobs", "passes_figures",
            "per_model_figure", "save", "shade_gaps", "shade_spans", "shade_turns", "sigma_figure",

@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
 
 from ...base import units
 from .style import (
     NED,
     PANEL_BINS,
     RPH,
+    HouseLocator,
     break_at_gaps,
     envelope,
     figure_grid,
@@ -232,7 +232,7 @@ def normalised_figure(t, values: dict, title: str, labels=NED, ylabel: str = "nu
             h.plot(np.exp(-0.5 * z**2) / np.sqrt(2 * np.pi), z, color="k", lw=0.8,
                    label="N(0, 1)")
         h.set_ylim(-lim, lim)
-        h.xaxis.set_major_locator(MaxNLocator(3))
+        h.xaxis.set_major_locator(HouseLocator(3))
         h.legend(fontsize=6, loc="upper right")
         if i == 2:
             h.set_xlabel("density")

@@ -17,15 +17,15 @@ from matplotlib.figure import Figure
 
 from ...base import units
 from ...navigation.error_state import POS, VEL
-from ..config import workers
-from ..report import label, labels
 from .flight import stored_track, trajectory_figure
 from .panels import closure_figure, normalised_figure, per_model_figure, sigma_figure
 from .style import (
     FRD,
     NED,
     RPH,
+    collector_paused,
     figure_grid,
+    fill_band,
     inside,
     model_color,
     save,
@@ -61,6 +61,8 @@ def nees_figure(nees_df, title="Run-averaged NEES / 9 (ideal 1) with each model'
     """ANEES per epoch, one panel per model (its passes together, the smoothed one dashed),
     each with the two-sided 95 % chi-square band of its own number of runs and the share of
     epochs after ``skip_s`` inside it; ``gaps`` and ``turns`` (k, 2) s shaded."""
+    from ..report import labels  # here: the workers drawing the other figures need no pandas
+
     nees_df = nees_df.assign(_label=labels(nees_df))
     models = list(dict.fromkeys(nees_df["model"]))
     fig, ax = figure_grid(len(models), 1, height=1.9, width=7.0, sharey=True)
@@ -109,6 +111,8 @@ def distribution_figure(runs, metrics_units: dict, title="Errors over the Monte 
     (default m12, else the first) in per cent (bottom, symmetric-log axis, linear within
     +-1 %), where models that agree to a per cent (m12, m15) can be told apart even when
     another model (m6) is several times worse."""
+    from ..report import labels
+
     runs = runs.assign(_label=labels(runs))
     names = list(dict.fromkeys(runs["_label"]))
     ok = runs[~runs["diverged"].astype(bool)]
@@ -267,6 +271,8 @@ def figure_workers(spec) -> int:
     cores) with the loky backend, at most :data:`FIGURE_WORKERS`; 1 with another backend."""
     if getattr(spec, "backend", "loky") != "loky":
         return 1
+    from ..config import workers  # here: a process drawing figures needs no configuration
+
     n = workers(getattr(spec, "n_jobs", 1), None)
     cores = os.cpu_count() or 1
     return min(FIGURE_WORKERS, cores if n < 1 else n)   # n_jobs=-1: all cores
@@ -302,12 +308,13 @@ def study_figure_jobs(spec, tables: dict, out_dir: Path) -> list[Job]:
 Job = partial
 """A figure job: called, it draws one figure, saves it and returns its PNG path in a list."""
 FIGURE_WORKERS = 4
-"""Most processes that draw a study's figures (a figure takes about 1 s to draw and save)."""
+"""Most processes that draw a study's figures (a figure takes about 0.8 s to draw and save)."""
 
 
 def _saved(make, path: Path) -> list[Path]:
     """Draw ``make()``, save it as ``path`` (PNG and PDF), return ``[path.png]``."""
-    save(make(), path)
+    with collector_paused():
+        save(make(), path)
     return [Path(path).with_suffix(".png")]
 
 
@@ -330,6 +337,8 @@ def passes_figure(forward: dict, smoothed: dict, model: str, run: int, color: st
     velocity as 3-D norms, roll, pitch, heading), each over its +-1 sigma band (shaded; the
     norm's band is the RSS of the three sigmas) with the share of samples inside +-3 sigma,
     GNSS gaps and ``turns`` shaded. ``color``: the forward pass's (default the model's)."""
+    from ..report import label
+
     color = color or model_color(model)
     t = forward["rec_t_s"]
     gaps = forward.get("gaps")
@@ -351,8 +360,7 @@ def passes_figure(forward: dict, smoothed: dict, model: str, run: int, color: st
         shade_spans(a, gaps, turns, label=k == 0)
         for pass_, s, c in (("forward", forward, color), ("smoothed", smoothed, "k")):
             e, sd = err(s) * scale, sig(s) * scale
-            a.fill_between(*thin_band(t, 0 * sd if is_norm else -sd, sd), color=c, alpha=0.15,
-                           lw=0)
+            fill_band(a, *thin_band(t, 0 * sd if is_norm else -sd, sd), color=c, alpha=0.15)
             share = "" if is_norm else f", {inside(e, sd):.0f} % in 3 sigma"
             a.plot(*thin(t, e), lw=0.6, color=c,
                    label=f"{label(model, pass_)} (error, +-1 sigma{share})")

@@ -10,12 +10,16 @@ see at print resolution and keeps the rendering fast.
 
 from __future__ import annotations
 
+import gc
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from ...base import earth
 
@@ -35,6 +39,11 @@ THIN_BINS = 1200
 """Time bins of a thinned line across a full-width (7 inch, 1050 pixel) panel."""
 PANEL_BINS = 600
 """Time bins of a thinned line in a panel of a multi-column figure (about 3 inches)."""
+DPI = 150
+"""Resolution of every PNG."""
+COMPRESSION = 1
+"""zlib level of the PNG and PDF files: lossless at any level; level 1 takes about half the
+time of the default 6 to compress them, for files 10-20 % larger."""
 
 
 def model_color(name: str) -> str:
@@ -57,15 +66,21 @@ def new_figure(width: float, height: float) -> Figure:
         return Figure(figsize=(width, height), layout="constrained")
 
 
+class HouseLocator(MaxNLocator):
+    """The house tick locator: at most ``nbins`` intervals (a number, never "auto"), so its
+    ticks depend on the view limits alone, not on the size of the axis (:func:`frozen`)."""
+
+    def __init__(self, nbins: int) -> None:
+        super().__init__(nbins)
+
+
 def style_axes(ax) -> None:
     """The house style of one axis: light grid, small tick labels, at most 6 major ticks on
     x and 5 on y (ticks, grid lines and their labels are most of a figure's drawing)."""
-    from matplotlib.ticker import MaxNLocator
-
     ax.grid(True, alpha=0.3)
     ax.tick_params(labelsize=8)
-    ax.xaxis.set_major_locator(MaxNLocator(6))
-    ax.yaxis.set_major_locator(MaxNLocator(5))
+    ax.xaxis.set_major_locator(HouseLocator(6))
+    ax.yaxis.set_major_locator(HouseLocator(5))
 
 
 def figure_grid(nrows=1, ncols=1, height=2.2, width=7.0, sharex=True, sharey=False):
@@ -84,19 +99,105 @@ def figure_grid(nrows=1, ncols=1, height=2.2, width=7.0, sharex=True, sharey=Fal
 
 
 def save(fig: Figure, path: Path, pdf: bool = True) -> None:
-    """Write ``fig`` as ``path``.png (150 dpi) and, with ``pdf``, ``path``.pdf.
+    """Write ``fig`` as ``path``.png (:data:`DPI`) and, with ``pdf``, ``path``.pdf, both
+    drawn :func:`frozen` (the ticks fixed and the layout solved once for the two files)."""
+    import matplotlib
 
-    The layout is solved once, for the PNG; the PDF keeps it (sizes are in inches, so the
-    layout does not depend on the resolution), which saves the second solve.
-    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path.with_suffix(".png"), dpi=150)
-    if pdf:
-        engine = fig.get_layout_engine()
-        fig.set_layout_engine("none")
-        fig.savefig(path.with_suffix(".pdf"))
+    with frozen(fig), matplotlib.rc_context({"pdf.compression": COMPRESSION}):
+        fig.savefig(path.with_suffix(".png"), dpi=DPI, pil_kwargs={"compress_level": COMPRESSION})
+        if pdf:
+            fig.savefig(path.with_suffix(".pdf"))
+
+
+@contextmanager
+def frozen(fig: Figure) -> Iterator[Figure]:
+    """``fig`` with its ticks fixed and its layout solved once at :data:`DPI`, for drawing it
+    several times (PNG and PDF); restored afterwards.
+
+    Left alone, matplotlib re-runs every axis' locator and formatter each time it measures
+    or draws the axis (a dozen times per axis and save), makes a tick for each tick value
+    outside the view too (a third of them, never drawn), and each ``savefig`` solves the
+    constrained layout again after walking every artist once more: that was most of the
+    time of a save. :class:`HouseLocator` ticks depend on the view limits alone, final once
+    the figure is made, so they are fixed before the layout; the others (log axes) may
+    depend on the axis' size, so they are fixed once the layout is solved (:func:`_fix`).
+    The layout's sizes are in inches, so the PDF (72 dpi) gets the PNG's layout.
+    """
+    import matplotlib
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.ticker import FixedLocator, NullLocator
+
+    axes = [axis for ax in fig.axes if ax.get_aspect() == "auto" for axis in (ax.xaxis, ax.yaxis)]
+    kept: list = []
+    for axis in axes:
+        if type(axis.get_major_locator()) is HouseLocator:
+            _fix(axis, "major", kept)
+    engine, dpi, canvas = fig.get_layout_engine(), fig.dpi, fig.canvas
+    FigureCanvasAgg(fig)  # the layout and the PNG share one renderer, and so its text caches
+    try:
+        if engine is not None:
+            fig.set_dpi(DPI)
+            engine.execute(fig)
+            with matplotlib.rc_context({"figure.autolayout": False,
+                                        "figure.constrained_layout.use": False}):
+                fig.set_layout_engine(None)  # "none" would still walk the figure per save
+        for axis in axes:
+            for which in ("major", "minor"):
+                locator = axis.get_major_locator() if which == "major" else axis.get_minor_locator()
+                if not isinstance(locator, (FixedLocator, NullLocator)):
+                    _fix(axis, which, kept)
+        yield fig
+    finally:
+        fig.set_canvas(canvas)
         fig.set_layout_engine(engine)
+        fig.set_dpi(dpi)
+        for ticker, locator, formatter in reversed(kept):
+            ticker.locator, ticker.formatter = locator, formatter
+
+
+def _fix(axis, which: str, kept: list) -> None:
+    """Replace the ``which`` ("major" or "minor") locator and formatter of ``axis`` by what
+    they give now, keep only the ticks in view (labelled before: a formatter labels a tick
+    among all the values it is given), and note the originals in ``kept``."""
+    from matplotlib.ticker import FixedFormatter, FixedLocator
+
+    ticker = axis.major if which == "major" else axis.minor  # shared with shared axes
+    if which == "major":
+        locator, formatter, locs = (axis.get_major_locator(), axis.get_major_formatter(),
+                                    axis.get_majorticklocs())
+    else:  # the minor ticks a major tick hides are left out, as matplotlib leaves them
+        locator, formatter, locs = (axis.get_minor_locator(), axis.get_minor_formatter(),
+                                    axis.get_minorticklocs())
+    kept.append((ticker, locator, formatter))
+    locs = np.asarray(locs, float)
+    labels = np.asarray(formatter.format_ticks(list(locs)), dtype=object)
+    lo, hi = sorted(axis.get_view_interval())
+    shown = (locs >= lo - 1e-6 * (hi - lo)) & (locs <= hi + 1e-6 * (hi - lo))
+    fixed = FixedFormatter(list(labels[shown]))
+    fixed.set_offset_string(formatter.get_offset())
+    ticker.locator, ticker.formatter = FixedLocator(list(locs[shown])), fixed
+
+
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """Pause the cyclic garbage collector while a figure is made and saved, then free it.
+
+    A figure is some ten thousand young objects in reference cycles; making them with the
+    collector running triggers full collections over the whole heap of the process (in a
+    worker, everything a study's runs left there): about a tenth of a figure's time. Paused,
+    they all stay in the youngest generation, and collecting that generation alone afterwards
+    frees the figure without walking the rest of the heap.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+        gc.collect(0)
 
 
 def _shade(ax, spans, color, name, label) -> None:
@@ -205,9 +306,11 @@ def thin(t: np.ndarray, y: np.ndarray, bins: int = THIN_BINS) -> tuple[np.ndarra
 
 def thin_band(t: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               bins: int = THIN_BINS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A band ``lo <= y <= hi`` reduced to ``bins`` bins: the smallest ``lo`` and the largest
-    ``hi`` of each bin at the bin's first and last time, so the thinned band covers the
-    whole band."""
+    """A band ``lo <= y <= hi`` reduced to ``bins`` bins that still covers the whole band: one
+    vertex at the first time of each bin (and one at the last time), holding the smallest
+    ``lo`` and the largest ``hi`` of the two bins it joins, so the straight edge between two
+    vertices is outside every sample of the bin it spans. One vertex per bin (the band's
+    polygon is most of what a panel's PDF writes); a bin of NaN only stays a break."""
     t, lo, hi = (np.asarray(v, float) for v in (t, lo, hi))
     if len(t) <= 2 * bins:
         return t, lo, hi
@@ -220,12 +323,15 @@ def thin_band(t: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     lb, hb = blocks(lo, np.inf), blocks(hi, -np.inf)
     lmin = np.where(np.isnan(lb), np.inf, lb).min(axis=1)
     hmax = np.where(np.isnan(hb), -np.inf, hb).max(axis=1)
-    lmin[~np.isfinite(lmin)] = np.nan  # a bin of NaN only stays a break
-    hmax[~np.isfinite(hmax)] = np.nan
+    empty = ~(np.isfinite(lmin) & np.isfinite(hmax))
+    lmin[empty] = hmax[empty] = np.nan
     first = t[::width]
-    last = np.r_[t[width - 1::width], t[-1]][:nb]
-    tt = np.c_[first, last].ravel()
-    return tt, np.repeat(lmin, 2), np.repeat(hmax, 2)
+    tt = np.r_[first, t[-1]]
+    lv = np.r_[lmin[0], np.fmin(lmin[:-1], lmin[1:]), lmin[-1]]
+    hv = np.r_[hmax[0], np.fmax(hmax[:-1], hmax[1:]), hmax[-1]]
+    at = np.flatnonzero(empty) + 1  # a NaN vertex inside each empty bin breaks the band
+    mid = 0.5 * (tt[at - 1] + tt[at])
+    return np.insert(tt, at, mid), np.insert(lv, at, np.nan), np.insert(hv, at, np.nan)
 
 
 def envelope(ax, t, center, sd, color, scale: float = 1.0, label: bool = False,
@@ -241,9 +347,30 @@ def envelope(ax, t, center, sd, color, scale: float = 1.0, label: bool = False,
     for k, alpha, name in ((3, 0.12, "+-3 sigma"), (1, 0.25, "+-1 sigma")):
         if k == 3 and not three:
             continue
-        tt, lo, hi = thin_band(t, c - k * s, c + k * s, bins)
-        ax.fill_between(tt, lo, hi, color=color, alpha=alpha, lw=0,
-                        label=name if label else None)
+        fill_band(ax, *thin_band(t, c - k * s, c + k * s, bins), color=color, alpha=alpha,
+                  label=name if label else None)
+
+
+def fill_band(ax, t, lo, hi, **kwargs):
+    """``ax.fill_between(t, lo, hi, lw=0, **kwargs)`` (one polygon per run of finite samples,
+    the same vertices) without its immediate autoscale: ``fill_between`` solves the view
+    limits of every axis shared with ``ax`` each time it adds a band; here the band's
+    limits are added and the view is solved once, when drawn. Returns the collection."""
+    from matplotlib.collections import PolyCollection
+
+    t, lo, hi = (np.asarray(v, float) for v in (t, lo, hi))
+    ok = np.isfinite(t) & np.isfinite(lo) & np.isfinite(hi)
+    edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
+    polys = []
+    for a, b in edges.reshape(-1, 2):
+        x, y1, y2 = t[a:b], lo[a:b], hi[a:b]
+        polys.append(np.r_[[[x[0], y2[0]]], np.c_[x, y1], [[x[-1], y2[-1]]], np.c_[x, y2][::-1]])
+    band = PolyCollection(polys, lw=0, **kwargs)
+    ax.add_collection(band, autolim=False)
+    if polys:
+        ax.update_datalim(np.concatenate(polys))
+    ax.autoscale(None)
+    return band
 
 
 def inside(err, sd, k: float = 3.0) -> float:
