@@ -1,7 +1,7 @@
 """Peak memory of one Monte Carlo task against the flight length (issue 11).
 
 One task is what a worker does for one seed: realise the scenario and run the three paper
-models on it, with their metrics (``insim.experiments.montecarlo.run_task``). Each flight
+models on it, with their metrics (``insim.experiments.tasks.run_task``). Each flight
 length runs in a fresh process; the figure is that process's peak resident set size after
 the task minus its size after a short warm-up task (imports, compiled kernels, the
 configuration), divided by the flight hours.
@@ -18,16 +18,16 @@ import sys
 
 CHILD = r"""
 import resource, sys
-from insim.experiments import montecarlo
+from insim.experiments import tasks
 from insim.experiments.cli import compose_spec
 hours = float(sys.argv[1])
 def rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 warm = compose_spec(["trajectory.duration_s=600", "seeds=1", "n_jobs=1"])
-montecarlo.run_task(warm, 0, list(warm.models), False)
+tasks.run_task(warm, 0, list(warm.models), False)
 base = rss_mb()
 spec = compose_spec([f"trajectory.duration_s={hours * 3600}", "seeds=1", "n_jobs=1"])
-montecarlo.run_task(spec, 0, list(spec.models), False)
+tasks.run_task(spec, 0, list(spec.models), False)
 print(base, rss_mb())
 """
 

@@ -9,7 +9,7 @@ import pytest
 from insim.analysis import metrics
 from insim.base import sensors
 from insim.base.records import nearest_index, record_indices
-from insim.experiments import cli, montecarlo, plots, report
+from insim.experiments import cli, montecarlo, plots, report, tasks
 from insim.navigation import ekf
 from insim.navigation import error_state as es
 from insim.simulation import gnss, replay
@@ -181,7 +181,7 @@ def test_outage_columns_and_table(study):
     assert np.allclose(runs["outage_s"], 31.0)
     assert np.all(runs["outage_pos_max_m"] > runs["aided_pos_rms_m"])
     table = pd.read_csv(out / "outages.csv")
-    assert list(table.columns) == ["model", "pass", "seed", "outage", *montecarlo.GAP_COLUMNS]
+    assert list(table.columns) == ["model", "pass", "seed", "outage", *tasks.GAP_COLUMNS]
     assert len(table) == 2 * len(spec.models)
     assert np.allclose(table.groupby("model").pos_end_m.max().to_numpy(),
                        runs.groupby("model").outage_pos_end_m.max().to_numpy())
@@ -232,7 +232,7 @@ def test_a_replay_whose_gnss_ends_early_is_scored_to_the_end(tmp_path):
     paths = _exported(tmp_path, gnss_until=100.0)
     spec = cli.compose_spec(["experiment=replay", f"data.scenario={paths['scenario']}",
                              "imu.rate_hz=100", "progress=false", "figures=false"])
-    res = montecarlo.run_task(spec, 0, ["m6"], full=False)["m6"]
+    res = tasks.run_task(spec, 0, ["m6"], full=False)["m6"]
     gaps = res["series"]["gaps"]
     assert gaps.shape == (1, 2) and gaps[0, 1] == pytest.approx(200.0, abs=0.02)
     assert res["row"]["outage_s"] == pytest.approx(100.0, abs=0.1)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from insim.experiments import cli, config, config_groups, montecarlo
+from insim.experiments import cli, config, config_groups, tasks
 from insim.experiments.config import ConfigError
 from insim.experiments.study import fingerprint
 from insim.formats import logs
@@ -45,7 +45,7 @@ def _gnss(spec):
 
 
 def _row(spec, model="m6"):
-    return montecarlo.run_task(spec, 0, [model], full=False)[model]
+    return tasks.run_task(spec, 0, [model], full=False)[model]
 
 
 def _t0(spec):
@@ -74,7 +74,7 @@ def test_an_outage_removes_the_logs_epochs_by_the_simulation_rule_and_is_scored(
     assert row["outage_s"] == pytest.approx(40.5, abs=1e-6) and row["outage_s"] > 0
     assert row["gnss_epochs"] == len(t_cut)
     assert np.isfinite(row["outage_pos_max_m"]) and row["outage_pos_max_m"] > row["aided_pos_rms_m"]
-    assert res["series"]["outages"].shape == (2, len(montecarlo.GAP_COLUMNS))
+    assert res["series"]["outages"].shape == (2, len(tasks.GAP_COLUMNS))
     assert _row(plain)["row"]["outage_s"] == 0.0
 
 
@@ -91,8 +91,8 @@ def test_sd_scale_scales_the_files_sds_and_the_innovation_covariance(log):
     assert two.replay.sd_scale == 2.0
     np.testing.assert_allclose(_gnss(one).sd_ned, np.broadcast_to(FILE_SD, _gnss(one).sd_ned.shape))
     np.testing.assert_allclose(_gnss(two).sd_ned, 2 * _gnss(one).sd_ned)
-    a = montecarlo.run_task(one, 0, ["m6"], full=True)["m6"]
-    b = montecarlo.run_task(two, 0, ["m6"], full=True)["m6"]
+    a = tasks.run_task(one, 0, ["m6"], full=True)["m6"]
+    b = tasks.run_task(two, 0, ["m6"], full=True)["m6"]
     # S = H P H' + R: R is 4 times larger, so S grows (by at most 4) and the NIS falls
     ratio = b["series"]["innovation_sd"] / a["series"]["innovation_sd"]
     assert np.all(ratio > 1.0) and np.all(ratio <= 2.0 + 1e-9) and np.median(ratio) > 1.5
@@ -375,8 +375,8 @@ def test_a_replayed_outage_matches_the_simulated_one(tmp_path, imu_rate):
     paths = replay.export_scenario(scenario.build(clean.scenario, clean.seed, 0), tmp_path)
     replayed = cli.compose_spec(["experiment=replay", f"data.scenario={paths['scenario']}",
                                  "gnss.outages=[[900,960]]", *common])
-    sim = montecarlo.run_task(simulated, 0, ["m6", "m12"], full=False)
-    rep = montecarlo.run_task(replayed, 0, ["m6", "m12"], full=False)
+    sim = tasks.run_task(simulated, 0, ["m6", "m12"], full=False)
+    rep = tasks.run_task(replayed, 0, ["m6", "m12"], full=False)
     for model in ("m6", "m12"):
         a, b = sim[model]["row"], rep[model]["row"]
         print(f"{imu_rate} Hz {model}: outage_pos_max_m simulated {a['outage_pos_max_m']:.6f}, "

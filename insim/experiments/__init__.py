@@ -3,8 +3,9 @@
 :mod:`~insim.experiments.config` (Hydra-composed configuration checked against dataclass
 schemas, turned into a :class:`~insim.experiments.study.StudySpec`),
 :mod:`~insim.experiments.study` (the study in library terms and its fingerprints),
-:mod:`~insim.experiments.montecarlo` (seeds x models through joblib/dask, atomic resumable
-results, tidy tables), :mod:`~insim.experiments.report` (console and Markdown tables),
+:mod:`~insim.experiments.tasks` (one run: every model on one realisation, scored; all a
+worker imports), :mod:`~insim.experiments.montecarlo` (seeds x models through joblib/dask,
+atomic resumable results, tidy tables), :mod:`~insim.experiments.report` (console and Markdown tables),
 :mod:`~insim.experiments.plots` (figures from stored results) and
 :mod:`~insim.experiments.cli` (the ``insim`` command; Hydra is imported only here and in
 ``studies/``).

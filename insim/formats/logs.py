@@ -37,7 +37,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 IMU_COLUMNS = ("time_s", "dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_mps", "dv_y_mps",
                "dv_z_mps")
@@ -210,6 +209,8 @@ def read_table(path, table: str) -> np.ndarray:
         if missing:
             raise DataError(f"{path}:1: missing column `{missing[0]}`")
         skip = 1
+    import pandas as pd  # its fast C reader, imported on first use (a simulated study reads no log)
+
     try:
         df = pd.read_csv(path, sep="," if csv else r"\s+", header=None, skiprows=skip,
                          dtype=np.float64, engine="c", skip_blank_lines=False,
