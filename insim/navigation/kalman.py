@@ -25,17 +25,38 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _sparse_row(A, B, i, kn, jn, out):
+    """``out[i, :jn] = A[i, :kn] @ B[:kn, :jn]``, skipping zero entries of A, summed in the
+    order of k (every product of these kernels, so the general and the split forms agree to
+    the bit)."""
+    for j in range(jn):
+        out[i, j] = 0.0
+    for k in range(kn):
+        a = A[i, k]
+        if a != 0.0:
+            for j in range(jn):
+                out[i, j] += a * B[k, j]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _add_process_noise(P, A, qc, T, i):
+    """``P[i, j] += Q_d[i, j]`` for ``j <= i``, mirrored into ``P[j, i]``, with
+    ``Q_d = diag(qc) T + (A diag(qc) + diag(qc) A^T) T / 2``."""
+    for j in range(i + 1):
+        qd = 0.5 * T * (A[i, j] * qc[j] + qc[i] * A[j, i])
+        if i == j:
+            qd += qc[i] * T
+        v = P[i, j] + qd
+        P[i, j] = v
+        P[j, i] = v
+
+
 @njit(cache=True, error_model="numpy")
 def _sparse_matmul(A, B, out):
     """out = A @ B, skipping zero entries of A (A mostly zero: transition matrices)."""
-    n, m = A.shape[0], B.shape[1]
-    out[:, :] = 0.0
-    for i in range(n):
-        for k in range(A.shape[1]):
-            a = A[i, k]
-            if a != 0.0:
-                for j in range(m):
-                    out[i, j] += a * B[k, j]
+    for i in range(A.shape[0]):
+        _sparse_row(A, B, i, A.shape[1], B.shape[1], out)
 
 
 @njit(cache=True, error_model="numpy")
@@ -64,21 +85,9 @@ def propagate(P, Phi, A, qc, T, w1, w2):
         for j in range(n):
             w2[i, j] = w1[j, i]
     for i in range(n):                  # P[i, :i+1] = (Phi P Phi^T)[i, :i+1]
-        for j in range(i + 1):
-            P[i, j] = 0.0
-        for k in range(n):
-            a = Phi[i, k]
-            if a != 0.0:
-                for j in range(i + 1):
-                    P[i, j] += a * w2[k, j]
+        _sparse_row(Phi, w2, i, n, i + 1, P)
     for i in range(n):                  # + Q_d, mirrored
-        for j in range(i + 1):
-            qd = 0.5 * T * (A[i, j] * qc[j] + qc[i] * A[j, i])
-            if i == j:
-                qd += qc[i] * T
-            v = P[i, j] + qd
-            P[i, j] = v
-            P[j, i] = v
+        _add_process_noise(P, A, qc, T, i)
 
 
 @njit(cache=True, error_model="numpy")
@@ -95,13 +104,7 @@ def transition_split(A, Phi, work, nd):
     here; the filter's F has this form with ``nd`` the nine navigation states)."""
     n = A.shape[0]
     for i in range(nd):
-        for j in range(n):
-            work[i, j] = 0.0
-        for k in range(nd):
-            a = A[i, k]
-            if a != 0.0:
-                for j in range(n):
-                    work[i, j] += a * A[k, j]
+        _sparse_row(A, A, i, nd, n, work)
         for j in range(nd, n):
             work[i, j] += A[i, j] * A[j, j]
         for j in range(n):
@@ -130,13 +133,7 @@ def propagate_split(P, Phi, A, qc, T, nd, W, Wt):
     give the same bits; P stays exactly symmetric (each pair computed once)."""
     n = P.shape[0]
     for i in range(nd):                 # W = Phi_n P
-        for j in range(n):
-            W[i, j] = 0.0
-        for k in range(n):
-            a = Phi[i, k]
-            if a != 0.0:
-                for j in range(n):
-                    W[i, j] += a * P[k, j]
+        _sparse_row(Phi, P, i, n, n, W)
     for i in range(nd, n):              # P_ss <- d_i d_j P_ss + Q_d (diagonal)
         for j in range(nd, i + 1):
             v = Phi[i, i] * (Phi[j, j] * P[j, i])
@@ -153,20 +150,8 @@ def propagate_split(P, Phi, A, qc, T, nd, W, Wt):
         for j in range(nd):
             Wt[k, j] = W[j, k]
     for i in range(nd):                 # P_nn <- Phi_n W^T + Q_d (lower triangle, mirrored)
-        for j in range(i + 1):
-            P[i, j] = 0.0
-        for k in range(n):
-            a = Phi[i, k]
-            if a != 0.0:
-                for j in range(i + 1):
-                    P[i, j] += a * Wt[k, j]
-        for j in range(i + 1):
-            qd = 0.5 * T * (A[i, j] * qc[j] + qc[i] * A[j, i])
-            if i == j:
-                qd += qc[i] * T
-            v = P[i, j] + qd
-            P[i, j] = v
-            P[j, i] = v
+        _sparse_row(Phi, Wt, i, n, i + 1, P)
+        _add_process_noise(P, A, qc, T, i)
 
 
 @njit(cache=True, error_model="numpy")
