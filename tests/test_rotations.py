@@ -88,3 +88,15 @@ def test_quaternion_kernels(rng):
     np.testing.assert_allclose(out, q[0], atol=1e-15)
     r.quat_normalize_into(out * 2.0, out)  # in place
     np.testing.assert_allclose(out, q[0], atol=1e-15)
+
+
+def test_rotvec_quaternion_series_is_the_closed_form(rng):
+    """rotvec_to_quat below a^2 = 1e-3 (its Taylor series) against cos(a/2), sin(a/2)/a
+    computed directly, from 1e-9 rad to just above the switch: within 2 ulp of 1, the
+    rounding of the closed form itself (a 1 % error in the a^4 term shows at 3e-10)."""
+    for a in np.r_[np.geomspace(1e-9, 0.0316, 60), 0.03163, 0.0317, 0.05]:
+        axis = rng.normal(size=3)
+        v = a * axis / np.linalg.norm(axis)
+        q = np.array(r.rotvec_to_quat(v[0], v[1], v[2]))
+        exact = np.r_[np.cos(a / 2), np.sin(a / 2) / a * v]
+        np.testing.assert_allclose(q, exact, rtol=0, atol=4.5e-16)
