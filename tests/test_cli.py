@@ -109,6 +109,22 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, args, key)
     assert not out.exists() and not (tmp_path / "outputs").exists()
 
 
+def test_a_bad_value_stops_before_pandas_or_scipy_stats_are_loaded(tmp_path):
+    """What the command loads before it validates is only what validating needs (the tables'
+    pandas and scipy.stats come with the tables): the one-line error of a bad value is quick."""
+    code = ("import sys\n"
+            "from insim.experiments import cli\n"
+            "try:\n"
+            "    cli.main(['gnss.sd_n_m=inf', 'hydra.run.dir=never'])\n"
+            "except SystemExit as e:\n"
+            "    print(e.code, 'pandas' in sys.modules, 'scipy.stats' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=300)
+    assert r.stdout.split() == ["2", "False", "False"], r.stdout + r.stderr
+    assert "`gnss.sd_n_m`: must be finite and positive" in r.stderr
+    assert not (tmp_path / "never").exists()
+
+
 def test_prevalidate_in_process(capsys):
     with pytest.raises(SystemExit) as e:
         cli.prevalidate(["seeds=-3"])

@@ -11,7 +11,9 @@ directory reuses every stored result whose fingerprint matches and computes only
 missing, so an interrupted study resumes and the tables come out identical. Run 0's results
 also carry the flown ground track, and the figure runs' the per-epoch figure series, so the
 figures (:mod:`insim.experiments.plots`, drawn by the caller) need nothing but the stored
-results. The runner imports neither the configuration nor the plots.
+results. The runner imports neither the configuration nor the plots, and pandas and
+``scipy.stats`` only for the tables (in a background thread while the workers compute),
+so a command that stops at a bad value, or computes no table, does not load them.
 
 Storage safety: every result file carries the fingerprint of its configuration
 (:func:`insim.experiments.study.fingerprint`) and the version of the result layout
@@ -62,14 +64,14 @@ import os
 import re
 import secrets
 import sys
+import threading
 import warnings
 import zipfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-from scipy import stats
 
 from ..analysis import metrics
 from ..formats.solutions import write_solution
@@ -78,6 +80,9 @@ from . import progress, rundir
 from .rundir import RunDirError, RunDirLock
 from .study import StudySpec, fingerprint
 from .tasks import GAP_COLUMNS, run_task
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 RUN_COLUMNS = ["model", "pass", "seed", "pos_rms_m", "pos_max_m", "vel_rms_mps", "roll_rms_deg",
                "pitch_rms_deg", "heading_rms_deg", "nees_nav", "diverged"]
@@ -299,6 +304,17 @@ def _backend(spec: StudySpec):
             cluster.close()
 
 
+def _prefetch_tables_imports() -> None:
+    """Import what the tables need (pandas, ``scipy.stats``) in a background thread while
+    the workers compute, rather than after them."""
+    def imports():
+        with contextlib.suppress(Exception):
+            import pandas  # noqa: F401
+            import scipy.stats  # noqa: F401
+
+    threading.Thread(target=imports, name="insim-table-imports", daemon=True).start()
+
+
 def _in_study(spec: StudySpec, path: Path) -> tuple[str, int] | None:
     """(model, run) of a stored result's name if the study uses it, else None."""
     m = RUN_FILE.match(path.name)
@@ -363,6 +379,8 @@ def execute(spec: StudySpec, out_dir: Path, note: Note | None = _stderr_note,
     progress.compile_note(spec.progress)
     fps = {m: fingerprint(spec, m) for m in spec.models}
     tasks = [(run, models) for run, models in sorted(todo.items())]
+    if len(tasks) > 1 and spec.backend != "threading":
+        _prefetch_tables_imports()
     with _backend(spec) as backend:
         n_jobs = 1 if len(tasks) == 1 else spec.n_jobs
         par = Parallel(n_jobs=n_jobs, backend=None if backend == "dask" else backend,
@@ -426,6 +444,8 @@ def passes_of(results: dict, smoothed: bool) -> dict[str, dict]:
 
 def runs_table(results: dict, model_order, smoothed: bool = False) -> pd.DataFrame:
     """One row per (model, pass, run), sorted by model (in ``model_order``), pass, run."""
+    import pandas as pd
+
     rows = [{"pass": "forward", **r["row"]} for by_pass in passes_of(results, smoothed).values()
             for r in by_pass.values()]
     df = pd.DataFrame(rows)
@@ -449,6 +469,8 @@ def bootstrap_ci(x: np.ndarray, level: float = 0.95, resamples: int = BOOTSTRAP_
     half), the acceleration from the jackknife of the mean. Every bound is a quantile of
     resampled means, hence within ``[min(x), max(x)]``. Deterministic for a given ``x``.
     """
+    from scipy import stats
+
     x = np.asarray(x, float)
     n = len(x)
     m = float(np.mean(x))
@@ -481,6 +503,8 @@ def paired_ratio(fw: np.ndarray, sm: np.ndarray) -> dict:
     t-tests on the logs of "ratio 1" (``p_no_gain``) and of "ratio 1/2" (``p_halved``), and
     a ``verdict`` on "halves" (claim 3 of Sun et al. 2008). Pairs with a non-finite or
     non-positive value are left out."""
+    from scipy import stats
+
     ok = np.isfinite(fw) & np.isfinite(sm) & (fw > 0) & (sm > 0)
     fw, sm = fw[ok], sm[ok]
     lr = np.log(sm / fw)
@@ -510,6 +534,8 @@ def paired_ratio(fw: np.ndarray, sm: np.ndarray) -> dict:
 
 def _student_t(x: np.ndarray) -> tuple[float, float]:
     """Student-t 95 % interval of the mean of x (two or more values)."""
+    from scipy import stats
+
     m = float(np.mean(x))
     h = stats.t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x))
     return m - h, m + h
@@ -536,6 +562,8 @@ def metric_columns(runs: pd.DataFrame) -> list[str]:
 def run_status(runs: pd.DataFrame) -> pd.Series:
     """Each run's status, ok | inconsistent | diverged (from ``diverged`` alone for tables
     without a ``status`` column)."""
+    import pandas as pd
+
     diverged = runs["diverged"].astype(bool)
     if "status" not in runs:
         return pd.Series(np.where(diverged, "diverged", "ok"), index=runs.index)
@@ -556,6 +584,8 @@ def summary_table(runs: pd.DataFrame, exclude_inconsistent: bool = False) -> pd.
     """Per model and pass: counts ``n_runs, n_diverged, n_inconsistent, n_ok``, then per
     metric the mean and BCa bootstrap 95 % interval over the runs kept (never the diverged
     ones; the inconsistent ones unless ``exclude_inconsistent``)."""
+    import pandas as pd
+
     out = []
     runs = _with_pass(runs)
     status = run_status(runs)
@@ -591,6 +621,9 @@ def compare_table(runs: pd.DataFrame, pairs, exclude_inconsistent: bool = False)
     and are close to normal, so the t interval is the right one here. ``pairs`` are model
     pairs, compared in every pass of ``runs``, and each model's smoothed pass is compared
     with its forward pass (:func:`compared_pairs`)."""
+    import pandas as pd
+    from scipy import stats
+
     out = []
     runs = _with_pass(runs)
     kept = _kept(runs, exclude_inconsistent)
@@ -630,6 +663,8 @@ def _kept_result(row: dict, exclude_inconsistent: bool) -> bool:
 def nees_table(results: dict, spec: StudySpec) -> pd.DataFrame:
     """Per model, pass and epoch record: the run-averaged NEES / 9 and NIS / 3 over the runs
     kept, with their two-sided 95 % chi-square bands for that many runs."""
+    import pandas as pd
+
     frames = []
     for pass_, by_pass in passes_of(results, spec.smoother).items():
         for name in spec.models:
@@ -643,6 +678,8 @@ def nees_table(results: dict, spec: StudySpec) -> pd.DataFrame:
 
 def _nees_frame(results: dict, spec: StudySpec, name: str) -> pd.DataFrame | None:
     """One model's and pass's rows of :func:`nees_table` (None: no run kept)."""
+    import pandas as pd
+
     ok = [results[(name, r)] for r in range(spec.seeds)
           if _kept_result(results[(name, r)]["row"], spec.exclude_inconsistent)]
     if not ok:
@@ -670,6 +707,8 @@ def outages_table(results: dict, model_order, smoothed: bool = False) -> pd.Data
     (its number in the run) and :data:`GAP_COLUMNS` (times from the start, s; errors at the
     gap's last record and its worst inside it). Empty, with these columns, when no run had a
     gap."""
+    import pandas as pd
+
     frames = []
     by_pass = passes_of(results, smoothed)
     for name in model_order:
