@@ -44,7 +44,7 @@ import pandas as pd
 
 from insim.analysis import budget
 from insim.analysis.budget import quantities
-from insim.experiments import cli, montecarlo, plots, report
+from insim.experiments import cli, plots, report, storage
 
 DEFAULT_SEEDS = 30
 """Runs per source when ``seeds`` is not given."""
@@ -219,8 +219,8 @@ def task(spec, cfg, out_dir: Path) -> None:
         cli.error(f"error_budget: {e}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    montecarlo.write_csv(res["table"], out_dir / "budget.csv")
-    montecarlo.write_csv(claims_table(res, spec.skip_s), out_dir / "claims.csv")
+    storage.write_csv(res["table"], out_dir / "budget.csv")
+    storage.write_csv(claims_table(res, spec.skip_s), out_dir / "claims.csv")
     (out_dir / "budget.md").write_text(markdown(res, spec))
     if spec.figures:
         write_figures(res, out_dir / "figures")

@@ -48,7 +48,7 @@ import pandas as pd
 
 from insim.analysis import observability as obs
 from insim.base import units
-from insim.experiments import cli, montecarlo, plots, report
+from insim.experiments import cli, plots, report, storage
 from insim.navigation import ekf
 from insim.simulation import scenario
 
@@ -435,12 +435,12 @@ def task(spec, cfg, out_dir: Path) -> None:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     seg = segment_table(res)
-    montecarlo.write_csv(seg, out_dir / "segment_rank.csv")
+    storage.write_csv(seg, out_dir / "segment_rank.csv")
     (out_dir / "segment_rank.md").write_text(segment_markdown(res, seg))
     doo = observability_table(res, spec.skip_s)
-    montecarlo.write_csv(doo, out_dir / "observability.csv")
+    storage.write_csv(doo, out_dir / "observability.csv")
     cor = correlation_table(res, spec.skip_s)
-    montecarlo.write_csv(cor, out_dir / "correlations.csv")
+    storage.write_csv(cor, out_dir / "correlations.csv")
     if spec.figures:
         write_figures(res, out_dir / "figures")
     res["timing"]["total"] = time.perf_counter() - t0

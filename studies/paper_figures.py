@@ -23,17 +23,17 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from insim.experiments import cli, montecarlo, plots, report
+from insim.experiments import cli, montecarlo, plots, report, storage
 
 
 def task(spec, cfg, out_dir: Path) -> None:
     spec.figure_runs = max(spec.figure_runs, 1)
     tables = montecarlo.run_study(spec, out_dir)
     t1 = report.table1(spec.models)
-    montecarlo.write_csv(t1, out_dir / "table1.csv")
+    storage.write_csv(t1, out_dir / "table1.csv")
     (out_dir / "table1.md").write_text("# Table 1: IMU error states per model\n\n" + report.markdown(t1))
     acc = report.accuracy_table(tables["summary"])
-    montecarlo.write_csv(acc, out_dir / "accuracy.csv")
+    storage.write_csv(acc, out_dir / "accuracy.csv")
     text = [f"# Accuracy over {spec.seeds} runs (mean [95 % BCa bootstrap interval])\n",
             *report.status_lines(tables["runs"], tables["summary"], spec.exclude_inconsistent),
             "", report.markdown(acc)]

@@ -42,9 +42,9 @@ Writes into its run directory (``outputs/sensitivity/<time>`` unless ``hydra.run
 * ``sensitivity.csv``: per sweep, factor and quantity (position, velocity, roll/pitch,
   heading RMS after ``metrics.skip_s``): the means of m12 and m15 [95 % BCa], the paired
   ratio m15 / m12 (geometric mean of the per-run ratios, 95 % t interval on the logs,
-  :func:`insim.experiments.montecarlo.paired_ratio`) as the gain in % with its p, and the
+  :func:`insim.experiments.tabulate.paired_ratio`) as the gain in % with its p, and the
   relative mean difference with the paired t and Wilcoxon p of
-  :func:`insim.experiments.montecarlo.compare_table` (what ``compare.csv`` gives);
+  :func:`insim.experiments.tabulate.compare_table` (what ``compare.csv`` gives);
 * ``sensitivity_nees.csv``: per sweep, factor and model, ANEES (mean NEES / 9 over runs and
   epochs after ``metrics.skip_s``), the 10 % and 90 % quantiles over epochs of the
   run-averaged NEES, the two-sided 95 % chi-square band of the run average at one epoch,
@@ -65,7 +65,7 @@ import numpy as np
 import pandas as pd
 
 from insim.analysis import metrics
-from insim.experiments import cli, montecarlo, plots, report
+from insim.experiments import cli, montecarlo, plots, report, storage, tabulate
 from insim.navigation.error_state import N_NAV
 
 TUNING_FACTORS = tuple(float(f) for f in np.logspace(-1, 1, 5))
@@ -180,7 +180,7 @@ def _with_rollpitch(runs: pd.DataFrame) -> pd.DataFrame:
 
 
 def _kept(runs: pd.DataFrame, exclude_inconsistent: bool) -> pd.DataFrame:
-    status = montecarlo.run_status(runs)
+    status = tabulate.run_status(runs)
     keep = (status == "ok") | ((status == "inconsistent") & (not exclude_inconsistent))
     return runs[keep.to_numpy()]
 
@@ -198,11 +198,11 @@ def model_runs(done: dict, points: dict, sweep: str, factor: float) -> pd.DataFr
 
 
 def _paired(a: pd.DataFrame, b: pd.DataFrame, col: str) -> dict:
-    """:func:`insim.experiments.montecarlo.paired_ratio` of ``col``, ``b`` over ``a``, on
+    """:func:`insim.experiments.tabulate.paired_ratio` of ``col``, ``b`` over ``a``, on
     the seeds kept in both."""
     a, b = a.set_index("seed"), b.set_index("seed")
     seeds = a.index.intersection(b.index)
-    return montecarlo.paired_ratio(a.loc[seeds, col].to_numpy(float), b.loc[seeds, col].to_numpy(float))
+    return tabulate.paired_ratio(a.loc[seeds, col].to_numpy(float), b.loc[seeds, col].to_numpy(float))
 
 
 def _pct(r: dict, prefix: str) -> dict:
@@ -214,11 +214,11 @@ def _pct(r: dict, prefix: str) -> dict:
 def gain_rows(runs: pd.DataFrame, exclude_inconsistent: bool = False,
               matched: pd.DataFrame | None = None) -> list[dict]:
     """Per quantity, m15 against m12 on the runs kept in both (paired by seed): the means,
-    ratio and gain of :func:`insim.experiments.montecarlo.paired_ratio` and the relative
-    difference and p-values of :func:`insim.experiments.montecarlo.compare_table`. With
+    ratio and gain of :func:`insim.experiments.tabulate.paired_ratio` and the relative
+    difference and p-values of :func:`insim.experiments.tabulate.compare_table`. With
     ``matched`` (the swept model's runs at the matched tuning): ``self_pct`` and its
     interval, the swept model at this point over itself matched, minus 1."""
-    cmp = montecarlo.compare_table(runs, [("m15", "m12")], exclude_inconsistent).set_index("metric")
+    cmp = tabulate.compare_table(runs, [("m15", "m12")], exclude_inconsistent).set_index("metric")
     kept = _kept(runs, exclude_inconsistent)
     a, b = kept[kept.model == "m12"], kept[kept.model == "m15"]
     rows = []
@@ -248,7 +248,7 @@ def nees_rows(runs: pd.DataFrame, nees: pd.DataFrame, skip_s: float,
     runs kept: the band of one epoch; the time mean of a consistent filter lies well inside
     it), the mean NIS / 3, and the run counts."""
     rows = []
-    status = montecarlo.run_status(runs)
+    status = tabulate.run_status(runs)
     for m in MODELS:
         r = runs[runs.model == m]
         k = _kept(r, exclude_inconsistent)
@@ -468,8 +468,8 @@ def run(overrides: list[str], out_dir: Path, sweeps=tuple(SWEEPS), factors=TUNIN
     points = plan(base, sweeps, factors, truth_factors)
     done = run_points(list(overrides), points, out_dir, progress)
     gains, nees = tables(done, points, list(sweeps), base)
-    montecarlo.write_csv(gains, out_dir / "sensitivity.csv")
-    montecarlo.write_csv(nees, out_dir / "sensitivity_nees.csv")
+    storage.write_csv(gains, out_dir / "sensitivity.csv")
+    storage.write_csv(nees, out_dir / "sensitivity_nees.csv")
     if base.figures if figures is None else figures:
         if {"gm_sd", "gm_tau"} & set(sweeps):
             plots.save(answer_figure(gains), out_dir / "figures" / "markov_answer")

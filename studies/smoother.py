@@ -35,13 +35,13 @@ import numpy as np
 import pandas as pd
 
 from insim.base import earth, units
-from insim.experiments import cli, montecarlo, plots, report
+from insim.experiments import cli, montecarlo, plots, report, storage, tabulate
 
 QUANTITIES = [("position", "m", 1.0), ("velocity", "m/s", 1.0), ("roll/pitch", "deg", 1.0),
               ("heading", "deg", 1.0)]
 """Quantities of the claim-3 table (name, unit, scale of the runs.csv value)."""
 HEADING, POSITION = 8, slice(0, 3)
-"""Columns of a stored ``epoch_err``/``epoch_sd`` (see montecarlo._series)."""
+"""Columns of a stored ``epoch_err``/``epoch_sd`` (see tasks._series)."""
 
 
 def per_run(runs: pd.DataFrame, quantity: str) -> pd.Series:
@@ -75,7 +75,7 @@ def window_rms(series: dict, column, start: float, end: float) -> float:
 def claim3_table(spec, tables: dict) -> tuple[pd.DataFrame, float]:
     """The claim-3 rows (see the module docstring) and the first turn's time."""
     runs = tables["runs"]
-    ok = runs[montecarlo.run_status(runs) != "diverged"]
+    ok = runs[tabulate.run_status(runs) != "diverged"]
     rows = []
     for model in spec.models:
         both = ok[ok.model == model].pivot_table(index="seed", columns="pass", aggfunc="first",
@@ -86,7 +86,7 @@ def claim3_table(spec, tables: dict) -> tuple[pd.DataFrame, float]:
             fw = per_run(both.xs("forward", axis=1, level=1), q).to_numpy(float)
             sm = per_run(both.xs("smoothed", axis=1, level=1), q).to_numpy(float)
             rows.append({"model": model, "quantity": q, "window": f"after {spec.skip_s:g} s",
-                         "unit": unit, **montecarlo.paired_ratio(fw, sm)})
+                         "unit": unit, **tabulate.paired_ratio(fw, sm)})
     track = plots.stored_track(tables["results"])
     t_turn = first_turn_s(*track) if track is not None else np.nan
     if np.isfinite(t_turn):
@@ -101,7 +101,7 @@ def claim3_table(spec, tables: dict) -> tuple[pd.DataFrame, float]:
                     fw.append(window_rms(f["series"], HEADING, a, b))
                     sm.append(window_rms(s["series"], HEADING, a, b))
                 rows.append({"model": model, "quantity": "heading", "window": name, "unit": "deg",
-                             **montecarlo.paired_ratio(np.degrees(fw), np.degrees(sm))})
+                             **tabulate.paired_ratio(np.degrees(fw), np.degrees(sm))})
     return pd.DataFrame(rows), t_turn
 
 
@@ -198,7 +198,7 @@ def task(spec, cfg, out_dir: Path) -> None:
     spec.figure_runs = max(spec.figure_runs, 1)
     tables = montecarlo.run_study(spec, out_dir)
     table, t_turn = claim3_table(spec, tables)
-    montecarlo.write_csv(table, out_dir / "claim3.csv")
+    storage.write_csv(table, out_dir / "claim3.csv")
     (out_dir / "claim3.md").write_text(claim3_markdown(table, spec, t_turn))
     if spec.figures:
         plots.study_figures(spec, tables, out_dir / "figures")

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from insim.experiments import cli, montecarlo, plots, report
+from insim.experiments import cli, montecarlo, plots, report, storage, tabulate
 from insim.simulation import scenario
 
 LENGTHS_S = (10.0, 30.0, 60.0, 120.0)
@@ -106,7 +106,7 @@ def main(argv=None):
         spec.figure_runs = max(spec.figure_runs, 1)
         tables = montecarlo.run_study(spec, out_dir)
         table = summarise(tables["outages"], placed)
-        montecarlo.write_csv(table, out_dir / "outage_study.csv")
+        storage.write_csv(table, out_dir / "outage_study.csv")
         text = markdown(table, spec)
         (out_dir / "outage_study.md").write_text(text)
         if spec.figures:
@@ -122,7 +122,7 @@ def main(argv=None):
 def summarise(outages: pd.DataFrame, placed: list[dict]) -> pd.DataFrame:
     """Per model, pass, placement and length: the mean over runs [95 % BCa] of each error of
     :data:`ERRORS`, and on the smoothed rows the paired ratio smoothed / forward of the worst
-    position error (:func:`insim.experiments.montecarlo.paired_ratio`)."""
+    position error (:func:`insim.experiments.tabulate.paired_ratio`)."""
     mids = np.array([0.5 * (p["start_s"] + p["end_s"]) for p in placed])
     gap_mid = 0.5 * (outages.start_s + outages.end_s).to_numpy(float)
     nearest = np.abs(gap_mid[:, None] - mids[None, :]).argmin(axis=1) if len(mids) else []
@@ -136,7 +136,7 @@ def summarise(outages: pd.DataFrame, placed: list[dict]) -> pd.DataFrame:
         fw = g[g["pass"] == "forward"].set_index("seed")
         sm = g[g["pass"] == "smoothed"].set_index("seed")
         seeds = fw.index.intersection(sm.index)
-        r = montecarlo.paired_ratio(fw.loc[seeds, "pos_max_m"].to_numpy(float),
+        r = tabulate.paired_ratio(fw.loc[seeds, "pos_max_m"].to_numpy(float),
                       sm.loc[seeds, "pos_max_m"].to_numpy(float))
         for pass_, d in (("forward", fw), ("smoothed", sm)):
             row = {"model": model, "pass": pass_, "place": p["place"], "length_s": p["length_s"],
@@ -144,7 +144,7 @@ def summarise(outages: pd.DataFrame, placed: list[dict]) -> pd.DataFrame:
             for col, _, _ in ERRORS:
                 x = d[col].to_numpy(float)
                 x = x[np.isfinite(x)]
-                lo, hi = montecarlo.bootstrap_ci(x) if len(x) > 1 else (np.nan, np.nan)
+                lo, hi = tabulate.bootstrap_ci(x) if len(x) > 1 else (np.nan, np.nan)
                 row.update({col: float(np.mean(x)) if len(x) else np.nan, f"{col}_lo": lo,
                             f"{col}_hi": hi})
             if pass_ == "smoothed":

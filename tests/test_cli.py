@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from insim.experiments import cli, config, montecarlo
+from insim.experiments import cli, config, tabulate
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["seeds=3", "trajectory.duration_s=240", "trajectory.lead_in_s=20", "imu.rate_hz=100",
@@ -33,13 +33,13 @@ def tiny_run(tmp_path_factory):
 def test_output_files_and_columns(tiny_run):
     out, r = tiny_run
     runs = pd.read_csv(out / "runs.csv")
-    assert list(runs.columns[:len(montecarlo.RUN_COLUMNS)]) == montecarlo.RUN_COLUMNS
+    assert list(runs.columns[:len(tabulate.RUN_COLUMNS)]) == tabulate.RUN_COLUMNS
     assert len(runs) == 9 and list(runs.model.unique()) == ["m6", "m12", "m15"]
     assert set(runs["pass"]) == {"forward"}   # the column is there without the smoother
     assert sorted(runs.seed.unique()) == [0, 1, 2]
     summary = pd.read_csv(out / "summary.csv")
     assert list(summary.columns[:4]) == ["model", "pass", "n_runs", "n_diverged"]
-    for m in montecarlo.RUN_COLUMNS[3:10]:
+    for m in tabulate.RUN_COLUMNS[3:10]:
         for suffix in ("mean", "ci95_lo", "ci95_hi"):
             assert f"{m}_{suffix}" in summary
     compare = pd.read_csv(out / "compare.csv")

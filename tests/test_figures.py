@@ -8,7 +8,7 @@ import pytest
 from hydra import compose, initialize_config_module
 
 from insim.analysis import metrics
-from insim.experiments import config, montecarlo, plots, tasks
+from insim.experiments import config, montecarlo, plots, storage, tabulate, tasks
 from insim.navigation import ekf
 from insim.simulation import replay, scenario, trajectory
 
@@ -84,8 +84,8 @@ def test_run_zero_carries_the_flown_track(spec, stored):
     trajectory, exact = scenario.truth_for(spec.scenario)
     truth = scenario.truth_at(trajectory, exact.time, np.arange(0, len(exact.time), 100))
     for name in spec.models:
-        s0 = montecarlo.load_result(montecarlo.run_path(stored, name, 0))["series"]
-        s1 = montecarlo.load_result(montecarlo.run_path(stored, name, 1))["series"]
+        s0 = storage.load_result(storage.run_path(stored, name, 0))["series"]
+        s1 = storage.load_result(storage.run_path(stored, name, 1))["series"]
         np.testing.assert_array_equal(s0["track_lla"], truth.lla)  # 1 Hz of 100 Hz
         np.testing.assert_array_equal(s0["track_t_s"], truth.time - exact.time[0])
         assert "track_lla" not in s1 and "nav_err" in s0 and "nav_err" not in s1
@@ -124,7 +124,7 @@ def test_figures_need_no_truth_rebuild(spec, stored, tmp_path, monkeypatch):
 
 def test_results_without_a_track_give_no_flight_figure(spec, stored, tmp_path):
     """Results stored by an older version (no track) are reused: no flight figure, no error."""
-    tables = montecarlo.tables(spec, stored)
+    tables = tabulate.build(spec, stored)
     for result in tables["results"].values():
         result["series"].pop("track_lla", None)
     written = plots.study_figures(dataclasses.replace(spec, figure_runs=0), tables, tmp_path)
@@ -135,7 +135,7 @@ def test_results_without_a_track_give_no_flight_figure(spec, stored, tmp_path):
 @pytest.fixture(scope="module")
 def drawn(spec, stored):
     """Every figure study_figures and the per-model paper figures draw, by name, unsaved."""
-    tables = montecarlo.tables(spec, stored)
+    tables = tabulate.build(spec, stored)
     figs: dict[str, object] = {}
 
     def keep(fig, path, pdf=True):

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from insim.experiments import montecarlo
+from insim.experiments import storage, tabulate
 
 
 def _runs(rng, n=12):
@@ -20,10 +20,10 @@ def _runs(rng, n=12):
 
 def test_summary_is_the_mean_with_a_bca_bootstrap_interval(rng):
     runs = _runs(rng)
-    s = montecarlo.summary_table(runs).set_index("model")
+    s = tabulate.summary_table(runs).set_index("model")
     x = runs[runs.model == "a"].pos_rms_m.to_numpy()
     assert s.loc["a", "pos_rms_m_mean"] == pytest.approx(x.mean(), rel=1e-15)
-    lo, hi = montecarlo.bootstrap_ci(x)
+    lo, hi = tabulate.bootstrap_ci(x)
     assert (s.loc["a", "pos_rms_m_ci95_lo"], s.loc["a", "pos_rms_m_ci95_hi"]) == (lo, hi)
     assert list(s.columns[:5]) == ["pass", "n_runs", "n_diverged", "n_inconsistent", "n_ok"]
 
@@ -32,12 +32,12 @@ def test_bootstrap_interval_agrees_with_scipy_bca(rng):
     """Same method as scipy.stats.bootstrap(method="BCa"); they differ only by their
     resamples (Monte Carlo error of 9999 resamples, well below 3 % of the width)."""
     x = rng.lognormal(0.0, 0.8, 20)
-    lo, hi = montecarlo.bootstrap_ci(x)
+    lo, hi = tabulate.bootstrap_ci(x)
     ref = stats.bootstrap((x,), np.mean, method="BCa", n_resamples=9999,
                           rng=np.random.default_rng(1)).confidence_interval
     width = ref.high - ref.low
     assert abs(lo - ref.low) < 0.03 * width and abs(hi - ref.high) < 0.03 * width
-    assert montecarlo.bootstrap_ci(x) == (lo, hi)  # seeded: identical on every call
+    assert tabulate.bootstrap_ci(x) == (lo, hi)  # seeded: identical on every call
 
 
 @pytest.mark.parametrize("x", [[0.5, 0.6, 15.0], [0.0782, 0.0011, 0.1552], [3.0, 70.0]])
@@ -47,19 +47,19 @@ def test_interval_of_a_skewed_small_sample_stays_positive(x):
     x = np.array(x)
     t_lo, _ = stats.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
     assert t_lo < 0
-    lo, hi = montecarlo.bootstrap_ci(x)
+    lo, hi = tabulate.bootstrap_ci(x)
     assert x.min() <= lo <= x.mean() <= hi <= x.max() and lo > 0
 
 
 def test_constant_metric_has_a_degenerate_interval():
     runs = pd.DataFrame({"model": "a", "seed": range(4), "pos_sd_m": 0.03, "diverged": False})
-    s = montecarlo.summary_table(runs).iloc[0]
+    s = tabulate.summary_table(runs).iloc[0]
     assert s.pos_sd_m_mean == s.pos_sd_m_ci95_lo == s.pos_sd_m_ci95_hi == 0.03
 
 
 def test_compare_is_the_paired_t_test(rng):
     runs = _runs(rng)
-    c = montecarlo.compare_table(runs, [("b", "a")]).iloc[0]
+    c = tabulate.compare_table(runs, [("b", "a")]).iloc[0]
     a = runs[runs.model == "a"].pos_rms_m.to_numpy()
     b = runs[runs.model == "b"].pos_rms_m.to_numpy()
     assert c.mean_diff == pytest.approx(np.mean(b - a))
@@ -73,9 +73,9 @@ def test_compare_is_the_paired_t_test(rng):
 def test_diverged_runs_are_counted_and_left_out(rng):
     runs = _runs(rng)
     runs.loc[(runs.model == "a") & (runs.seed == 0), ["diverged", "pos_rms_m"]] = [True, 1e6]
-    s = montecarlo.summary_table(runs).set_index("model")
+    s = tabulate.summary_table(runs).set_index("model")
     assert s.loc["a", "n_diverged"] == 1 and s.loc["a", "pos_rms_m_mean"] < 10
-    c = montecarlo.compare_table(runs, [("b", "a")]).iloc[0]
+    c = tabulate.compare_table(runs, [("b", "a")]).iloc[0]
     assert c.n_pairs == 11
 
 
@@ -85,23 +85,23 @@ def test_inconsistent_runs_are_counted_and_kept_unless_excluded(rng):
     bad = (runs.model == "a") & (runs.seed < 3)
     runs.loc[bad, ["status", "reason", "pos_rms_m"]] = ["inconsistent", "NIS: ...", 5.0]
     runs.loc[(runs.model == "a") & (runs.seed == 3), ["diverged", "status"]] = [True, "diverged"]
-    s = montecarlo.summary_table(runs).set_index("model")
+    s = tabulate.summary_table(runs).set_index("model")
     assert (s.loc["a", ["n_runs", "n_diverged", "n_inconsistent", "n_ok"]] == [12, 1, 3, 8]).all()
     kept = runs[(runs.model == "a") & ~runs.diverged].pos_rms_m
     assert s.loc["a", "pos_rms_m_mean"] == pytest.approx(kept.mean())  # inconsistent kept
-    s = montecarlo.summary_table(runs, exclude_inconsistent=True).set_index("model")
+    s = tabulate.summary_table(runs, exclude_inconsistent=True).set_index("model")
     assert s.loc["a", "pos_rms_m_mean"] == pytest.approx(kept[kept < 5].mean())
-    assert montecarlo.compare_table(runs, [("b", "a")]).iloc[0].n_pairs == 11
-    assert montecarlo.compare_table(runs, [("b", "a")], exclude_inconsistent=True).iloc[0].n_pairs == 8
+    assert tabulate.compare_table(runs, [("b", "a")]).iloc[0].n_pairs == 11
+    assert tabulate.compare_table(runs, [("b", "a")], exclude_inconsistent=True).iloc[0].n_pairs == 8
 
 
 def test_atomic_save_and_load(tmp_path):
     res = {"row": {"model": "m6", "seed": 0, "pos_rms_m": 0.1}, "series": {"t_s": np.arange(3.0)}}
     p = tmp_path / "runs" / "m6_run00000.npz"
-    montecarlo.save_result(p, res, "abc")
-    back = montecarlo.load_result(p)
+    storage.save_result(p, res, "abc")
+    back = storage.load_result(p)
     assert back["fingerprint"] == "abc" and back["row"] == res["row"]
     np.testing.assert_array_equal(back["series"]["t_s"], np.arange(3.0))
     assert [q.name for q in p.parent.iterdir()] == [p.name]
     p.write_bytes(b"garbage")
-    assert montecarlo.load_result(p) is None
+    assert storage.load_result(p) is None

@@ -9,7 +9,7 @@ import pytest
 from insim.analysis import metrics
 from insim.base import sensors
 from insim.base.records import nearest_index, record_indices
-from insim.experiments import cli, montecarlo, plots, report, tasks
+from insim.experiments import cli, montecarlo, plots, report, tabulate, tasks
 from insim.navigation import ekf
 from insim.navigation import error_state as es
 from insim.simulation import gnss, replay
@@ -176,7 +176,7 @@ def study(tmp_path_factory):
 def test_outage_columns_and_table(study):
     spec, t, out = study
     runs = pd.read_csv(out / "runs.csv")
-    for c in montecarlo.OUTAGE_COLUMNS:
+    for c in tabulate.OUTAGE_COLUMNS:
         assert c in runs
     assert np.allclose(runs["outage_s"], 31.0)
     assert np.all(runs["outage_pos_max_m"] > runs["aided_pos_rms_m"])

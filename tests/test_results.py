@@ -19,7 +19,8 @@ from scipy.signal import lfilter
 
 from insim.analysis import metrics
 from insim.base import sensors
-from insim.experiments import cli, montecarlo, rundir
+from insim.experiments import cli, montecarlo, rundir, storage, tabulate
+from insim.experiments.study import fingerprint
 from insim.navigation import ekf
 from insim.navigation import error_state as es
 from insim.simulation import gnss
@@ -164,7 +165,7 @@ def _mtimes(out):
 
 def test_runs_table_has_status_and_reason_last(study):
     runs = pd.read_csv(study / "runs.csv", keep_default_na=False)
-    assert list(runs.columns[:len(montecarlo.RUN_COLUMNS)]) == montecarlo.RUN_COLUMNS
+    assert list(runs.columns[:len(tabulate.RUN_COLUMNS)]) == tabulate.RUN_COLUMNS
     assert list(runs.columns[-2:]) == ["status", "reason"]
     assert set(runs.status) <= {"ok", "inconsistent", "diverged"}
     assert all((r == "") == (s == "ok") for s, r in zip(runs.status, runs.reason, strict=True))
@@ -190,7 +191,7 @@ def test_damaged_files_are_recomputed_with_a_note(spec, study, copy):
         "runs/m15_run00001.npz was written by an older insim; recomputing it"]
     assert _tables(copy) == _tables(study)
     assert untouched.stat().st_mtime_ns == mtime
-    assert all(montecarlo.load_result(p)["version"] == montecarlo.RESULTS_VERSION
+    assert all(storage.load_result(p)["version"] == storage.RESULTS_VERSION
                for p in runs.glob("*.npz"))
 
 
@@ -202,7 +203,7 @@ def test_a_file_unreadable_only_beyond_its_header_is_recomputed(spec, study, cop
     i = data.find(b"nees_nav.npy")
     data[i + 200:i + 260] = b"\xff" * 60  # inside that member's data
     p.write_bytes(bytes(data))
-    assert montecarlo.stored_fingerprint(p) == montecarlo.fingerprint(spec, "m12")
+    assert storage.stored_fingerprint(p) == fingerprint(spec, "m12")
     notes: list[str] = []
     montecarlo.run_study(spec, copy, note=notes.append)
     assert notes == ["runs/m12_run00000.npz cannot be read; recomputing it"]
@@ -224,7 +225,7 @@ def test_tables_check_every_stored_fingerprint(spec, other_spec, copy, tmp_path)
     montecarlo.execute(other_spec, other, note=None)
     shutil.copy(other / "runs" / "m15_run00001.npz", copy / "runs" / "m15_run00001.npz")
     with pytest.raises(rundir.RunDirError, match=r"runs/m15_run00001.npz"):
-        montecarlo.tables(spec, copy)
+        tabulate.build(spec, copy)
 
 
 def test_the_same_configuration_with_fewer_models_or_seeds_is_accepted(spec, copy):
@@ -240,8 +241,8 @@ def test_the_same_configuration_with_fewer_models_or_seeds_is_accepted(spec, cop
 def test_written_files_follow_the_umask(tmp_path, mask):
     old = os.umask(mask)
     try:
-        montecarlo.save_result(tmp_path / "runs" / "a.npz", {"row": {}, "series": {}}, "fp")
-        montecarlo.write_csv(pd.DataFrame({"x": [1]}), tmp_path / "t.csv")
+        storage.save_result(tmp_path / "runs" / "a.npz", {"row": {}, "series": {}}, "fp")
+        storage.write_csv(pd.DataFrame({"x": [1]}), tmp_path / "t.csv")
         (tmp_path / "plain.txt").write_text("x")
     finally:
         os.umask(old)
@@ -337,7 +338,7 @@ def test_a_second_process_with_another_configuration_exits_2(tmp_path):
             or "holds results of another configuration" in line)
     assert first.wait(timeout=300) == 0, first.stderr.read()
     spec = cli.compose_spec(TINY[:3] + ["seeds=16"] + TINY[4:])
-    scan = montecarlo.scan_results(spec, out)
+    scan = storage.scan_results(spec, out)
     assert len(scan["current"]) == 48 and not scan["foreign"]
     assert "imu=navigation" not in (out / ".hydra" / "overrides.yaml").read_text()
 
@@ -439,7 +440,7 @@ def test_ctrl_c_prints_one_line_and_a_rerun_resumes_to_identical_tables(tmp_path
     assert run.returncode == 130
     assert err.strip() == MESSAGE_INTERRUPTED
     stored = list((out / "runs").iterdir())
-    assert 0 < len(stored) < 48 and all(montecarlo.load_result(p) for p in stored)
+    assert 0 < len(stored) < 48 and all(storage.load_result(p) for p in stored)
     assert not (out / "runs.csv").exists()
     montecarlo.run_study(cli.compose_spec(args), tmp_path / "reference", note=None)
     again = insim(*args, f"hydra.run.dir={out}")
@@ -457,7 +458,7 @@ def test_console_says_loudly_what_is_inconsistent_and_what_diverged():
         "status": ["ok", "inconsistent", "inconsistent", "ok", "ok", "diverged"],
         "reason": ["", "NIS: mean NIS/3 3.8 outside ...; NEES: 90 % ...", "NEES: 50 % ...", "", "",
                    "innovation 6.7e+04 m exceeds 10000 m at t = 50.0 s"]})
-    summary = montecarlo.summary_table(runs)
+    summary = tabulate.summary_table(runs)
     lines = report.status_lines(runs, summary)
     assert lines[0] == "runs ok/inconsistent/diverged: a 1/2/0, b 2/0/1 (of 3 each)"
     assert lines[1].startswith("WARNING: 2 of 6 runs are INCONSISTENT") and "KEPT in the means" in lines[1]

@@ -1,6 +1,6 @@
 """Human-readable tables: the console summary, the paper's accuracy table and Table 1.
 
-Reads the study tables (pandas DataFrames from :mod:`insim.montecarlo`); writes Markdown and
+Reads the study tables (pandas DataFrames from :mod:`insim.experiments.tabulate`); writes Markdown and
 CSV. Units are converted only here (cm, cm/s, deg).
 """
 

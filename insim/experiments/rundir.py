@@ -10,7 +10,7 @@ read-only file system fails for everybody), and ``runs/`` and, when figures are 
 meaning once the process has ended: the lock is the kernel's and dies with the process). A
 second process that finds the directory locked stops with one line instead of mixing its
 results with the first one's. Stored results of another configuration are refused by
-:func:`insim.experiments.montecarlo.check_results`.
+:func:`insim.experiments.storage.check_results`.
 
 :func:`claim` (before Hydra creates anything, when the command line names the run
 directory) and :func:`guard` (around the task, for every run and every multirun job) do all

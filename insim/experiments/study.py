@@ -49,9 +49,9 @@ def fingerprint(spec: StudySpec, model: str) -> str:
     blocks; not seeds, n_jobs, backend, figures, which runs the means keep
     (``metrics.exclude_inconsistent``), the other models, or the smoother (it adds a pass
     without changing the forward one; a result without the smoothed pass a study needs is
-    recomputed, :func:`insim.experiments.montecarlo.scan_results`). A resumed run reuses a stored
+    recomputed, :func:`insim.experiments.storage.scan_results`). A resumed run reuses a stored
     result only when its fingerprint matches; a run directory holding results of another
-    fingerprint is refused (:func:`insim.experiments.montecarlo.check_results`)."""
+    fingerprint is refused (:func:`insim.experiments.storage.check_results`)."""
     cfg = {k: v for k, v in spec.config.items()
            if k not in ("seeds", "n_jobs", "backend", "dask_address", "figures", "progress",
                         "figure_runs", "compare", "name", "models", "model", "smoother")}

@@ -3,7 +3,7 @@
 :func:`study_figures` writes the flight, the run-averaged NEES with each model's chi-square
 band, the distributions of the per-run errors, and per figure run :func:`model_figures` (and
 with the smoother :func:`passes_figures`). Nothing is recomputed: the figures draw what the
-runner stored (:func:`insim.experiments.montecarlo._series`).
+runner stored (:func:`insim.experiments.tasks._series`).
 """
 
 from __future__ import annotations
@@ -254,7 +254,7 @@ def model_figure_jobs(results: dict, run: int, models, out_dir: Path,
 
 def study_figures(spec, tables: dict, out_dir: Path, n_jobs: int | None = None) -> list[Path]:
     """The standard figures of a study into ``out_dir``, from its tables and stored results
-    (``tables["results"]``, as :func:`insim.experiments.montecarlo.tables` returns them);
+    (``tables["results"]``, as :func:`insim.experiments.tabulate.build` returns them);
     returns the PNG paths.
 
     Nothing is recomputed: results stored without a track (by an older version) give no
