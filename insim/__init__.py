@@ -27,7 +27,7 @@ formats       readers and writers of logs (KF-GINS text, CSV with named columns)
 simulation    trajectories, survey flight, exact IMU, truth IMU/GNSS errors, scenarios, replay
 navigation    strapdown, error-state models, measurement models, Kalman steps, the EKF
               (imports base only: a filter sees Measurements, never the truth)
-analysis      errors against a Reference, RMS, NEES/NIS and chi-square bands
+analysis      errors against a Reference, RMS; NEES/NIS, chi-square bands, run verdicts
 experiments   configuration (Hydra only in the CLI), Monte Carlo runner, tables, figures, CLI
 
 Plain-Python use::

@@ -64,7 +64,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from insim.analysis import metrics
+from insim.analysis import consistency
 from insim.experiments import cli, montecarlo, plots, report, storage, tabulate
 from insim.navigation.error_state import N_NAV
 
@@ -244,7 +244,7 @@ def nees_rows(runs: pd.DataFrame, nees: pd.DataFrame, skip_s: float,
               exclude_inconsistent: bool = False) -> list[dict]:
     """Per model: ANEES over the kept runs and the epochs after ``skip_s`` (the mean of the
     runs' ``nees_nav``), the 10 %/90 % quantiles over epochs of the run-averaged NEES / 9 and
-    the fraction of epochs inside its 95 % chi-square band (:func:`metrics.chi2_band` of the
+    the fraction of epochs inside its 95 % chi-square band (:func:`consistency.chi2_band` of the
     runs kept: the band of one epoch; the time mean of a consistent filter lies well inside
     it), the mean NIS / 3, and the run counts."""
     rows = []
@@ -252,7 +252,7 @@ def nees_rows(runs: pd.DataFrame, nees: pd.DataFrame, skip_s: float,
     for m in MODELS:
         r = runs[runs.model == m]
         k = _kept(r, exclude_inconsistent)
-        lo, hi = metrics.chi2_band(max(len(k), 1), N_NAV)
+        lo, hi = consistency.chi2_band(max(len(k), 1), N_NAV)
         e = nees[(nees.model == m) & (nees["pass"] == "forward") & (nees.t_s >= skip_s)]
         an = e.anees_nav.to_numpy(float)
         an = an[np.isfinite(an)]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from insim.analysis import metrics
+from insim.analysis import consistency, metrics
 from insim.base import sensors
 from insim.navigation import ekf as F
 from insim.navigation import error_state as es
@@ -111,7 +111,7 @@ def _consistency(n_runs, duration, rate, seed=1, velocity=False):
         nf.append(metrics.full_nees(sol, series["err"])[rows] / sol.model.n_states)
 
     def inside(x, dof):
-        lo, hi = metrics.chi2_band(n_runs, dof)
+        lo, hi = consistency.chi2_band(n_runs, dof)
         a = np.mean(x, axis=0)
         return np.mean((a >= lo) & (a <= hi))
 
@@ -219,7 +219,7 @@ def test_epochs_between_imu_samples_are_split():
         sc, sol = _run(spec, "m15", 9, r)
         assert not sol.diverged
         assert np.allclose((sol.gnss_time - sc.time[0]) % 1.0, 0.0043)
-        nis.append(np.nanmean(metrics.nis(sol)) / 3)
+        nis.append(np.nanmean(consistency.nis(sol)) / 3)
     assert 0.75 < np.mean(nis) < 1.33
 
 

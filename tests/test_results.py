@@ -17,7 +17,7 @@ import pytest
 from scipy import stats
 from scipy.signal import lfilter
 
-from insim.analysis import metrics
+from insim.analysis import consistency, metrics
 from insim.base import sensors
 from insim.experiments import cli, montecarlo, rundir, storage, tabulate
 from insim.experiments.study import fingerprint
@@ -59,7 +59,7 @@ def _verdict(spec, run, tuning, name="m15"):
     model = es.build_model(name, es.PAPER_MODELS[name], tuning, spec.nav_sd, spec.lever_arm_sd)
     sol = ekf.run(model, sc.measurements, cov_every=10)
     row, series = metrics.run_metrics(sol, sc, skip_s=60)
-    return metrics.consistency_verdict(sol, series, skip_s=60), row
+    return consistency.consistency_verdict(sol, series, skip_s=60), row
 
 
 def test_verdict_of_a_matched_filter_is_ok(flight):
@@ -89,7 +89,7 @@ def test_verdict_of_a_diverged_run_is_its_divergence_message(flight):
     model = es.build_model("m6", es.PAPER_MODELS["m6"], flight.imu, flight.nav_sd, 0.02)
     sol = ekf.run(model, sc.measurements)
     _, series = metrics.run_metrics(sol, sc)
-    v = metrics.consistency_verdict(sol, series)
+    v = consistency.consistency_verdict(sol, series)
     assert v.status == "diverged" and v.reason == sol.message and "at t = " in v.reason
 
 
@@ -104,29 +104,29 @@ def test_time_correlated_errors_of_a_consistent_filter_pass_the_nees_test(rng):
     would give, but the NEES test (fraction of epochs above the per-epoch quantile) holds."""
     m, rho = 3600, np.exp(-1 / 300)
     means, fracs = [], []
-    q = stats.chi2.ppf(metrics.NEES_EPOCH_LEVEL, 9)
+    q = stats.chi2.ppf(consistency.NEES_EPOCH_LEVEL, 9)
     for _ in range(20):
         e, _ = lfilter([np.sqrt(1 - rho**2)], [1, -rho], rng.normal(size=(m, 9)), axis=0,
                        zi=rho * rng.normal(size=(1, 9)))  # AR(1), unit variance from the start
         nees = np.sum(e**2, axis=1)
         sol, series = _fake(np.arange(m, dtype=float), nees, stats.chi2.rvs(3, size=m, random_state=rng))
-        v = metrics.consistency_verdict(sol, series)
+        v = consistency.consistency_verdict(sol, series)
         assert v.status == "ok" or v.reason.startswith("NIS:"), v.reason
         means.append(nees.mean() / 9)
         fracs.append(np.mean(nees > q))
-    lo, hi = metrics.chi2_band(m, 9, 0.999)
+    lo, hi = consistency.chi2_band(m, 9, 0.999)
     assert np.mean([not lo <= x <= hi for x in means]) > 0.5  # the naive test would fail most
-    assert max(fracs) < metrics.NEES_MAX_FRACTION
+    assert max(fracs) < consistency.NEES_MAX_FRACTION
 
 
 def test_without_truth_only_the_nis_test_applies(rng):
     m = 3600
     sol, series = _fake(np.arange(m, dtype=float), np.full(m, np.nan),
                         1.2 * stats.chi2.rvs(3, size=m, random_state=rng))
-    v = metrics.consistency_verdict(sol, series)
+    v = consistency.consistency_verdict(sol, series)
     assert v.status == "inconsistent" and v.reason.startswith("NIS:") and "NEES" not in v.reason
     sol, series = _fake(np.arange(m, dtype=float), np.full(m, np.nan), np.full(m, np.nan))
-    assert metrics.consistency_verdict(sol, series).status == "ok"  # nothing to test
+    assert consistency.consistency_verdict(sol, series).status == "ok"  # nothing to test
 
 
 # --- stored results, in process ---------------------------------------------------------------

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from insim.analysis import metrics
+from insim.analysis import consistency, metrics
 from insim.base import earth, sensors
 from insim.base.records import NAV_SIZE, record_indices
 from insim.base.rotations import quat_to_dcm, small_angle_error
@@ -294,7 +294,7 @@ def _smoothed_consistency(n_runs, duration, rate, seed):
         assert not sm.diverged
         _, series = metrics.run_metrics(sm, sc)
         ne.append(series["nees_nav"][sm.epoch_rows])
-    lo, hi = metrics.chi2_band(n_runs, 9)
+    lo, hi = consistency.chi2_band(n_runs, 9)
     a = np.mean(ne, axis=0)
     return np.mean((a >= lo) & (a <= hi))
 

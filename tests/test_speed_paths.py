@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
-from insim.analysis import metrics
+from insim.analysis import consistency, metrics
 from insim.base import sensors
 from insim.base.records import nearest_index, record_indices, unique_sorted
 from insim.simulation import gnss, imu
@@ -61,7 +61,7 @@ def test_blocked_nees_is_the_row_by_row_factorisation_bit_for_bit(rng, k):
     e[5::19, 0] = np.nan
     want = _cholesky_nees(e, P)
     assert np.isnan(want).any() and np.isfinite(want).any()
-    np.testing.assert_array_equal(metrics.nees(e, P), want)
+    np.testing.assert_array_equal(consistency.nees(e, P), want)
 
 
 def test_norms_and_euler_sigmas_match_numpy(rng):

@@ -3,6 +3,8 @@ observability; IMU noise parameters from a static log.
 
 :mod:`~insim.analysis.metrics` reads a stored ``Solution`` and its scenario's
 :class:`~insim.simulation.scenario.Reference`; it never re-runs a filter.
+:mod:`~insim.analysis.consistency` gives the NEES, the NIS, their chi-square bands and a
+run's verdict.
 :mod:`~insim.analysis.observability` reads filter runs (and runs the unaided twin).
 :mod:`~insim.analysis.allan` fits Allan deviations of a static IMU record and writes an
 ``imu`` preset.

@@ -1,7 +1,7 @@
 """The tables of a study, written from its stored results alone (:func:`build`), and its
 solution files (:func:`write_solutions`).
 
-Each run gets a verdict (:func:`insim.analysis.metrics.consistency_verdict`): ``status`` ok,
+Each run gets a verdict (:func:`insim.analysis.consistency.consistency_verdict`): ``status`` ok,
 inconsistent (a chi-square consistency test failed) or diverged (a divergence test of the
 filter tripped), with the ``reason``. Diverged runs stay out of every mean; inconsistent runs
 are kept by default (``StudySpec.exclude_inconsistent`` leaves them out), counted, and
@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from ..analysis import metrics
+from ..analysis import consistency
 from ..formats.solutions import write_solution
 from ..navigation.error_state import N_NAV, QUANTITIES
 from .storage import RESULTS_VERSION, foreign_error, load_result, run_path, write_csv
@@ -58,7 +58,7 @@ OUTAGE_COLUMNS = ["gnss_epochs", "outage_s", "aided_pos_rms_m", "outage_pos_rms_
 """GNSS coverage and outage columns of ``runs.csv`` (:func:`insim.analysis.metrics.run_metrics`)."""
 STATUS_COLUMNS = ["status", "reason"]
 """The last columns of ``runs.csv``: the run's verdict, ok | inconsistent | diverged, and why
-(:func:`insim.analysis.metrics.consistency_verdict`)."""
+(:func:`insim.analysis.consistency.consistency_verdict`)."""
 NON_METRICS = {"model", "pass", "seed", "diverged", "n_states", "base_seed", *STATUS_COLUMNS}
 PASSES = ("forward", "smoothed")
 """The passes of a model: the filter, and with ``StudySpec.smoother`` the RTS smoother over it
@@ -350,14 +350,14 @@ def _nees_frame(results: dict, spec: StudySpec, name: str) -> pd.DataFrame | Non
     t = ok[0]["series"]["t_s"]
     ne = np.array([r["series"]["nees_nav"] for r in ok])
     n = len(ok)
-    lo, hi = metrics.chi2_band(n, N_NAV)
+    lo, hi = consistency.chi2_band(n, N_NAV)
     with warnings.catch_warnings():  # an epoch without any NEES (no truth) is NaN
         warnings.simplefilter("ignore", RuntimeWarning)
         anees = np.nanmean(ne, axis=0)
     df = pd.DataFrame({"model": name, "t_s": t, "anees_nav": anees,
                        "lo95": lo, "hi95": hi, "n_runs": n})
     nis = np.array([r["series"]["nis_epoch"] for r in ok])
-    nlo, nhi = metrics.chi2_band(n, 3)
+    nlo, nhi = consistency.chi2_band(n, 3)
     with warnings.catch_warnings():  # an epoch record inside a GNSS gap has no NIS
         warnings.simplefilter("ignore", RuntimeWarning)
         df["anis"] = np.nanmean(nis, axis=0)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..analysis import metrics
+from ..analysis import consistency, metrics
 from ..base.records import nearest_index
 from ..base.rotations import dcm_to_euler
 from ..navigation import ekf as nav_filter
@@ -86,7 +86,7 @@ def _series(sol, sc, row_series, full: bool, track: bool) -> dict:
 def _scored(spec: StudySpec, sol, sc, name: str, run: int, full: bool) -> dict:
     """One pass's runs.csv row and stored series."""
     row, ser = metrics.run_metrics(sol, sc, spec.skip_s)
-    verdict = metrics.consistency_verdict(sol, ser, spec.skip_s)
+    verdict = consistency.consistency_verdict(sol, ser, spec.skip_s)
     row.update(model=name, seed=run, n_states=sol.model.n_states, base_seed=spec.seed,
                status=verdict.status, reason=verdict.reason)
     row["pass"] = sol.pass_name
