@@ -117,7 +117,6 @@ def passes_of(results: dict, smoothed: bool) -> dict[str, dict]:
 
 def runs_table(results: dict, model_order, smoothed: bool = False) -> pd.DataFrame:
     """One row per (model, pass, run), sorted by model (in ``model_order``), pass, run."""
-
     rows = [{"pass": "forward", **r["row"]} for by_pass in passes_of(results, smoothed).values()
             for r in by_pass.values()]
     df = pd.DataFrame(rows)
@@ -141,7 +140,6 @@ def bootstrap_ci(x: np.ndarray, level: float = 0.95, resamples: int = BOOTSTRAP_
     half), the acceleration from the jackknife of the mean. Every bound is a quantile of
     resampled means, hence within ``[min(x), max(x)]``. Deterministic for a given ``x``.
     """
-
     x = np.asarray(x, float)
     n = len(x)
     m = float(np.mean(x))
@@ -174,7 +172,6 @@ def paired_ratio(fw: np.ndarray, sm: np.ndarray) -> dict:
     t-tests on the logs of "ratio 1" (``p_no_gain``) and of "ratio 1/2" (``p_halved``), and
     a ``verdict`` on "halves" (claim 3 of Sun et al. 2008). Pairs with a non-finite or
     non-positive value are left out."""
-
     ok = np.isfinite(fw) & np.isfinite(sm) & (fw > 0) & (sm > 0)
     fw, sm = fw[ok], sm[ok]
     lr = np.log(sm / fw)
@@ -204,7 +201,6 @@ def paired_ratio(fw: np.ndarray, sm: np.ndarray) -> dict:
 
 def _student_t(x: np.ndarray) -> tuple[float, float]:
     """Student-t 95 % interval of the mean of x (two or more values)."""
-
     m = float(np.mean(x))
     h = stats.t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x))
     return m - h, m + h
@@ -231,7 +227,6 @@ def metric_columns(runs: pd.DataFrame) -> list[str]:
 def run_status(runs: pd.DataFrame) -> pd.Series:
     """Each run's status, ok | inconsistent | diverged (from ``diverged`` alone for tables
     without a ``status`` column)."""
-
     diverged = runs["diverged"].astype(bool)
     if "status" not in runs:
         return pd.Series(np.where(diverged, "diverged", "ok"), index=runs.index)
@@ -252,7 +247,6 @@ def summary_table(runs: pd.DataFrame, exclude_inconsistent: bool = False) -> pd.
     """Per model and pass: counts ``n_runs, n_diverged, n_inconsistent, n_ok``, then per
     metric the mean and BCa bootstrap 95 % interval over the runs kept (never the diverged
     ones; the inconsistent ones unless ``exclude_inconsistent``)."""
-
     out = []
     runs = _with_pass(runs)
     status = run_status(runs)
@@ -288,7 +282,6 @@ def compare_table(runs: pd.DataFrame, pairs, exclude_inconsistent: bool = False)
     and are close to normal, so the t interval is the right one here. ``pairs`` are model
     pairs, compared in every pass of ``runs``, and each model's smoothed pass is compared
     with its forward pass (:func:`compared_pairs`)."""
-
     out = []
     runs = _with_pass(runs)
     kept = _kept(runs, exclude_inconsistent)
@@ -328,7 +321,6 @@ def _kept_result(row: dict, exclude_inconsistent: bool) -> bool:
 def nees_table(results: dict, spec: StudySpec) -> pd.DataFrame:
     """Per model, pass and epoch record: the run-averaged NEES / 9 and NIS / 3 over the runs
     kept, with their two-sided 95 % chi-square bands for that many runs."""
-
     frames = []
     for pass_, by_pass in passes_of(results, spec.smoother).items():
         for name in spec.models:
@@ -342,7 +334,6 @@ def nees_table(results: dict, spec: StudySpec) -> pd.DataFrame:
 
 def _nees_frame(results: dict, spec: StudySpec, name: str) -> pd.DataFrame | None:
     """One model's and pass's rows of :func:`nees_table` (None: no run kept)."""
-
     ok = [results[(name, r)] for r in range(spec.seeds)
           if _kept_result(results[(name, r)]["row"], spec.exclude_inconsistent)]
     if not ok:
@@ -370,7 +361,6 @@ def outages_table(results: dict, model_order, smoothed: bool = False) -> pd.Data
     (its number in the run) and :data:`GAP_COLUMNS` (times from the start, s; errors at the
     gap's last record and its worst inside it). Empty, with these columns, when no run had a
     gap."""
-
     frames = []
     by_pass = passes_of(results, smoothed)
     for name in model_order:
