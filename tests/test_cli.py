@@ -125,6 +125,45 @@ def test_a_bad_value_stops_before_pandas_or_scipy_stats_are_loaded(tmp_path):
     assert not (tmp_path / "never").exists()
 
 
+def test_the_runs_start_before_the_tables_libraries_are_imported(tmp_path):
+    """A study imports its tables' module (pandas, scipy.stats) only once the runs are done
+    (while they compute, a background thread imports it): the serial start-up before the
+    first run does not wait for those imports."""
+    code = ("import sys\n"
+            "from insim.experiments import cli, montecarlo\n"
+            "seen = []\n"
+            "execute = montecarlo.execute\n"
+            "def watched(*a, **k):\n"
+            "    seen.append('insim.experiments.tabulate' in sys.modules)\n"
+            "    return execute(*a, **k)\n"
+            "montecarlo.execute = watched\n"
+            f"montecarlo.run_study(cli.compose_spec({TINY + ['figures=false', 'n_jobs=1']!r}), 'out',"
+            " note=None)\n"
+            "print(seen, 'insim.experiments.tabulate' in sys.modules)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=300)
+    assert r.stdout.split() == ["[False]", "True"], r.stdout + r.stderr
+    assert (tmp_path / "out" / "summary.csv").is_file()
+
+
+def test_the_workers_are_stopped_at_once_and_a_later_call_starts_new_ones():
+    """:func:`montecarlo.stop_workers` (the end of the command) stops the idle loky workers
+    that joblib keeps for reuse, rather than leaving the interpreter's exit to wait for them."""
+    from joblib import Parallel, delayed
+
+    from insim.experiments import montecarlo
+
+    pids = set(Parallel(n_jobs=2, backend="loky")(delayed(os.getpid)() for _ in range(8)))
+    assert os.getpid() not in pids
+    montecarlo.stop_workers()
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)  # stopped and reaped
+    montecarlo.stop_workers()  # none left: nothing to do
+    again = set(Parallel(n_jobs=2, backend="loky")(delayed(os.getpid)() for _ in range(4)))
+    assert again and not again & pids
+
+
 def test_prevalidate_in_process(capsys):
     with pytest.raises(SystemExit) as e:
         cli.prevalidate(["seeds=-3"])

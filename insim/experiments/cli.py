@@ -436,6 +436,7 @@ def launch(task: Callable, argv: list[str] | None = None, prog: str = "insim") -
     sys.argv = [prog] + argv
     with _interrupt_is_one_line():
         _main()
+    montecarlo.stop_workers()  # at the end of the command, not of each job of a sweep
 
 
 def _experiment(spec, cfg, out_dir: Path):

@@ -69,6 +69,19 @@ def _prefetch_tables_imports() -> None:
     threading.Thread(target=imports, name="insim-table-imports", daemon=True).start()
 
 
+def stop_workers() -> None:
+    """Stop the worker processes that joblib's loky backend keeps for reuse (the runs' and
+    the figures'), if any: at once, while they are idle, instead of at the interpreter's exit,
+    where the command would wait for each to finish its own teardown (about 0.5 s with a
+    study's modules and memory). For the end of a command: every result and figure is
+    written by then, and a later parallel call would start new workers."""
+    from joblib.externals.loky import reusable_executor
+
+    executor = getattr(reusable_executor, "_executor", None)  # None: no worker started
+    if executor is not None:
+        executor.shutdown(wait=True, kill_workers=True)
+
+
 def _in_study(spec: StudySpec, path: Path) -> tuple[str, int] | None:
     """(model, run) of a stored result's name if the study uses it, else None."""
     m = RUN_FILE.match(path.name)
@@ -160,12 +173,14 @@ def run_study(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note) -
     ``insim.experiments.plots.study_figures(spec, tables, out_dir / "figures")`` draws them
     from the stored results alone.
     """
-    from . import tabulate  # pandas and scipy.stats: imported only for the tables
-
     out_dir = Path(out_dir)
     check_results(spec, out_dir)  # refuse before writing anything, the lock file included
     with RunDirLock(out_dir):
         execute(spec, out_dir, note)  # checks again, now under the lock
+        # pandas and scipy.stats, for the tables only: execute imported them in the
+        # background while the runs computed (:func:`_prefetch_tables_imports`)
+        from . import tabulate
+
         try:
             t = tabulate.build(spec, out_dir)
         except tabulate.DamagedResults as e:
