@@ -1,7 +1,20 @@
+import os
+import shutil
+import tempfile
+
 import numpy as np
 import pytest
 
 from insim.simulation.trajectory import Motion
+
+# The tests (and the commands they start) keep the exact-increments cache in a directory of
+# their own, never the user's (insim.simulation.increment_cache).
+_INCREMENT_CACHE = tempfile.mkdtemp(prefix="insim-tests-cache-")
+os.environ["INSIM_CACHE_DIR"] = _INCREMENT_CACHE
+
+
+def pytest_sessionfinish(session, exitstatus):
+    shutil.rmtree(_INCREMENT_CACHE, ignore_errors=True)
 
 
 class Static:

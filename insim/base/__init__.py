@@ -5,8 +5,9 @@ experiments: :mod:`~insim.base.units` (named unit constants), :mod:`~insim.base.
 (radii, normal gravity, Earth and transport rate, coordinates; numba kernels and numpy
 wrappers), :mod:`~insim.base.rotations` (DCMs, quaternions, Euler angles, rotation vectors,
 angle wrapping), :mod:`~insim.base.sensors` (the IMU datasheet types shared by the truth
-simulator and the filter tuning) and :mod:`~insim.base.records` (the navigation-state array
-and the :class:`~insim.base.records.Measurements` a filter may see).
+simulator and the filter tuning), :mod:`~insim.base.records` (the navigation-state array
+and the :class:`~insim.base.records.Measurements` a filter may see) and
+:mod:`~insim.base.files` (atomic writes with the user's umask).
 
 May import: nothing else of insim.
 """

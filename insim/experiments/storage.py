@@ -19,11 +19,8 @@ another configuration's.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 import re
-import secrets
 import sys
 import zipfile
 from collections.abc import Callable, Iterable
@@ -32,6 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..base.files import atomic_write
 from .rundir import RunDirError
 from .study import StudySpec, fingerprint
 
@@ -55,27 +53,6 @@ def run_path(out_dir: Path, model: str, run: int) -> Path:
     return Path(out_dir) / "runs" / f"{model}_run{run:05d}.npz"
 
 
-def _atomic(path: Path, write) -> None:
-    """Write ``path`` atomically: ``write(tmp)`` into a new temporary file beside it, then
-    ``os.replace``. The temporary file is created with mode 0666, which the kernel reduces by
-    the umask as for any new file (``tempfile.mkstemp`` would leave 0600)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    while True:
-        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
-        try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-            break
-        except FileExistsError:
-            continue
-    os.close(fd)
-    try:
-        write(tmp)  # opens the existing file by name: its mode stays
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-
-
 SMOOTHED_PREFIX = "smoothed."
 """Prefix of the smoothed pass's series in a result file (its row is ``_row_smoothed``)."""
 
@@ -96,7 +73,7 @@ def save_result(path: Path, result: dict, fp: str) -> None:
         with open(tmp, "wb") as f:
             np.savez(f, _row=json.dumps(result["row"]), _fingerprint=fp,
                      _version=RESULTS_VERSION, _passes=",".join(passes), **arrays)
-    _atomic(path, write)
+    atomic_write(path, write)
 
 
 _UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
@@ -143,7 +120,7 @@ def stored_fingerprint(path: Path) -> str | None:
 
 
 def write_csv(df: pd.DataFrame, path: Path) -> None:
-    _atomic(Path(path), lambda tmp: df.to_csv(tmp, index=False, float_format="%.10g"))
+    atomic_write(Path(path), lambda tmp: df.to_csv(tmp, index=False, float_format="%.10g"))
 
 
 def stderr_note(message: str) -> None:

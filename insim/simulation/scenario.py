@@ -7,7 +7,8 @@ never depend on worker count, backend or the order runs are computed in. Every f
 run on a scenario sees the same measurements (common random numbers).
 
 The exact increments of the truth trajectory do not depend on the seed and are cached per
-process (:func:`truth_for`); so, for a flight whose increments are cached, are the records
+process (:func:`truth_for`) and on disk between commands
+(:mod:`~insim.simulation.increment_cache`); so, for a flight whose increments are cached, are the records
 of a study's rate and the truth at them, since the GNSS epochs do not depend on the seed
 either (each scenario gets copies). A scenario built for a study keeps its truth (trajectory
 and sensor errors) only at the samples the runs are scored at (``rate_hz`` of :func:`build`,
@@ -26,9 +27,9 @@ from ..base import earth
 from ..base.records import Measurements, pack, record_indices, unique_sorted
 from ..base.rotations import euler_to_dcm, rotvec_to_dcm
 from ..base.sensors import ImuSpec
-from . import gnss, imu
+from . import gnss, imu, increment_cache
 from .survey import SurveyParams, SurveyStrips
-from .trajectory import FileTrajectory, Truth, exact_imu
+from .trajectory import FileTrajectory, Truth, exact_imu, resolve_path
 
 
 @dataclass(frozen=True)
@@ -160,7 +161,19 @@ def _increments(traj: TrajectorySpec, rate_hz: float) -> ExactIncrements:
     return ExactIncrements(truth.time, truth.dtheta, truth.dv)
 
 
-_cached_increments = functools.lru_cache(maxsize=2)(_increments)
+@functools.lru_cache(maxsize=2)
+def _cached_increments(traj: TrajectorySpec, rate_hz: float) -> ExactIncrements:
+    """:func:`_increments` of a flight short enough to keep (:func:`_cacheable`): per
+    process, and on disk between commands (:mod:`insim.simulation.increment_cache`; the same
+    bits as computing them)."""
+    files = (resolve_path(dict(traj.params)["path"]),) if traj.kind == "file" else ()
+    k = increment_cache.key(repr(traj), rate_hz, files)
+    stored = increment_cache.load(k)
+    if stored is not None:
+        return ExactIncrements(*stored)
+    inc = _increments(traj, rate_hz)
+    increment_cache.store(k, inc.time, inc.dtheta, inc.dv)
+    return inc
 
 
 def _cacheable(trajectory, rate_hz: float) -> bool:
