@@ -106,7 +106,7 @@ def test_figures_need_no_truth_rebuild(spec, stored, tmp_path, monkeypatch):
         raise AssertionError("a figure rebuilt the truth")
 
     scenario._cached_increments.cache_clear()
-    scenario._trajectory.cache_clear()
+    scenario._built.cache_clear()
     replay.replay_scenario.cache_clear()
     for module, name in [(scenario, "build"), (scenario, "truth_for"),
                          (scenario, "_cached_increments"), (scenario, "_increments"),

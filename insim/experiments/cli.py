@@ -405,7 +405,9 @@ def prevalidate(argv: list[str]):
 
 
 def launch(task: Callable, argv: list[str] | None = None, prog: str = "insim") -> None:
-    """Validate, then hand over to Hydra, which calls ``task(spec, cfg, out_dir)``."""
+    """Validate, then hand over to Hydra, which calls ``task(spec, cfg, out_dir)`` (for each
+    job of a sweep); at the end, stop the parallel workers (:func:`montecarlo.stop_workers`).
+    The entry point of a command (``insim`` and the studies), not a library call."""
     import hydra
     from hydra.core.hydra_config import HydraConfig
 

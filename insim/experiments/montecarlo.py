@@ -71,10 +71,11 @@ def _prefetch_tables_imports() -> None:
 
 def stop_workers() -> None:
     """Stop the worker processes that joblib's loky backend keeps for reuse (the runs' and
-    the figures'), if any: at once, while they are idle, instead of at the interpreter's exit,
-    where the command would wait for each to finish its own teardown (about 0.5 s with a
-    study's modules and memory). For the end of a command: every result and figure is
-    written by then, and a later parallel call would start new workers."""
+    the figures'), if any: at once, instead of at the interpreter's exit, where the command
+    would wait for each to finish its own teardown (about 0.5 s with a study's modules and
+    memory). For the end of a command (:func:`insim.experiments.cli.launch`), when every
+    result and figure is written: work still running in them (another thread's) would be
+    lost. A later parallel call starts new workers."""
     from joblib.externals.loky import reusable_executor
 
     executor = getattr(reusable_executor, "_executor", None)  # None: no worker started

@@ -7,17 +7,27 @@ later command on the same flight. This cache keeps them in files, like numba kee
 compiled kernels, so that a warm command reads them instead (about 50 MB per flight hour at
 250 Hz, read in a few tens of milliseconds).
 
-A file's name is a SHA-256 key of everything the increments depend on: the trajectory's
-description and IMU rate, the bytes of a trajectory file, the source of the modules that
-compute them (every module of :mod:`insim.base` and :mod:`insim.simulation`), and the versions
-of numpy and numba. So a changed trajectory, file or code never reads another's
-increments: a file read back holds the bits a fresh computation gives. Files are written
-atomically (a concurrent reader or writer sees a whole file or none), a file that cannot be
-read is computed again and replaced, and the directory keeps the :data:`MAX_ENTRIES` files
-used last.
+A file's name is a SHA-256 key (:func:`key`) of everything the increments depend on:
+
+* the trajectory's description and IMU rate, and the bytes a file trajectory was built from;
+* the code: the source of every module of :mod:`insim`, :mod:`insim.base`,
+  :mod:`insim.formats` and :mod:`insim.simulation` (the simulation layer imports no other
+  insim layer), read when this module is imported, so it is the code this process runs;
+  should one of those files change afterwards (an edit, a checkout), this process uses the
+  cache no more;
+* the versions of Python, numpy, scipy, numba and llvmlite, the machine, its C library
+  and the CPU name and features numba compiles for (a mathematical library may round
+  differently on another CPU).
+
+So a changed trajectory, file, code or machine never reads another's increments: a file read
+back holds the bits a fresh computation gives. Files are written atomically with the user's
+umask (a concurrent reader or writer sees a whole file or none), a file that cannot be parsed
+is computed again and replaced, and the directory keeps the :data:`MAX_ENTRIES` files used
+last. Whoever can write the directory can change what is read back: keep it yours.
 
 The directory is ``$INSIM_CACHE_DIR``, else ``$XDG_CACHE_HOME/insim``, else
-``~/.cache/insim``; ``INSIM_CACHE_DIR=off`` (or empty) turns the cache off.
+``~/.cache/insim``; ``INSIM_CACHE_DIR=off`` (or empty) turns the cache off, and so does a
+home directory that cannot be found.
 """
 
 from __future__ import annotations
@@ -26,7 +36,10 @@ import contextlib
 import functools
 import hashlib
 import os
+import platform
+import sys
 import time as _time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -41,8 +54,13 @@ FORMAT = 1
 """Layout of a cache file (part of every key)."""
 STALE_TEMPORARY_S = 3600.0
 """Age after which a temporary file that a killed writer left is removed."""
+CODE_PACKAGES = ("base", "formats", "simulation")
+"""The subpackages whose source is part of every key (with the package's own
+``__init__``): the simulation layer and the layers it may import."""
 _SUFFIX = ".increments.npz"
 _FIELDS = ("time", "dtheta", "dv")
+_DAMAGED = (ValueError, KeyError, EOFError, TypeError, zipfile.BadZipFile)
+"""What parsing a damaged or foreign file raises (the file is then replaced)."""
 
 
 def directory() -> Path | None:
@@ -50,55 +68,109 @@ def directory() -> Path | None:
     value = os.environ.get(ENV)
     if value is not None:
         value = value.strip()
-        return None if value.lower() in ("", "off", "0", "false", "none") else Path(value)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        if value.lower() in ("", "off", "0", "false", "none"):
+            return None
+        return Path(value).expanduser().absolute()
+    base = os.environ.get("XDG_CACHE_HOME", "")
+    if not os.path.isabs(base):  # unset or relative: ignored, as the XDG specification says
+        home = os.path.expanduser("~")
+        if not os.path.isabs(home):  # no home directory: no cache
+            return None
+        base = os.path.join(home, ".cache")
     return Path(base) / "insim"
 
 
-@functools.lru_cache(maxsize=1)
-def _code_digest() -> bytes:
-    """SHA-256 of the source of :mod:`insim.base` and :mod:`insim.simulation`, and of the
-    versions of numpy and numba."""
-    import numba
-
-    h = hashlib.sha256(f"{FORMAT} {np.__version__} {numba.__version__}".encode())
+def code_files() -> list[Path]:
+    """The source files whose bytes are part of every key (:data:`CODE_PACKAGES`)."""
     root = Path(__file__).resolve().parents[1]
-    for package in ("base", "simulation"):
-        for path in sorted((root / package).glob("*.py")):
-            h.update(path.name.encode())
-            h.update(path.read_bytes())
-    return h.digest()
+    return [root / "__init__.py"] + [p for package in CODE_PACKAGES
+                                     for p in sorted((root / package).glob("*.py"))]
 
 
-def key(description: str, rate_hz: float, files: tuple = ()) -> str:
+def _stat(path: Path) -> tuple:
+    s = path.stat()
+    return s.st_mtime_ns, s.st_size, s.st_ino
+
+
+def snapshot(files: list[Path]) -> tuple[tuple, bytes]:
+    """``(stats, digest)``: each file's modification time, size and inode, and the SHA-256 of
+    their names and bytes."""
+    h = hashlib.sha256()
+    stats = []
+    for p in files:
+        stats.append((str(p),) + _stat(p))
+        h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
+    return tuple(stats), h.digest()
+
+
+_IMPORTED = snapshot(code_files())
+"""The code this process runs: :func:`snapshot` of :func:`code_files` at import."""
+
+
+@functools.lru_cache(maxsize=1)
+def _environment() -> bytes:
+    """Versions, machine, C library and the CPU numba compiles for."""
+    import llvmlite
+    import llvmlite.binding as llvm
+    import numba
+    import scipy
+
+    features = llvm.get_host_cpu_features().flatten()
+    return (f"{FORMAT}|python {sys.version}|numpy {np.__version__}|scipy {scipy.__version__}|"
+            f"numba {numba.__version__}|llvmlite {llvmlite.__version__}|{platform.machine()}|"
+            f"{platform.libc_ver()}|{llvm.get_host_cpu_name()}|{features}").encode()
+
+
+def _code_digest() -> bytes | None:
+    """The digest of the code this process runs, or None if one of its files has changed
+    since it was imported (its source is then no longer the code that runs)."""
+    stats, digest = _IMPORTED
+    try:
+        if any(_stat(Path(p)) != tuple(s) for p, *s in stats):
+            return None
+    except OSError:
+        return None
+    return digest
+
+
+def key(description: str, rate_hz: float, source: bytes = b"") -> str | None:
     """The cache key of the increments of the trajectory ``description`` (its exact,
-    deterministic repr) at ``rate_hz``, whose truth also depends on the bytes of ``files``."""
-    h = hashlib.sha256(_code_digest())
-    h.update(f"{description}\0{float(rate_hz)!r}".encode())
-    for path in files:
-        h.update(Path(path).read_bytes())
+    deterministic repr) at ``rate_hz``, built from ``source`` (the digest of a trajectory
+    file's bytes; empty for a flight made by the code alone); None when the cache cannot be
+    used by this process (:func:`_code_digest`)."""
+    code = _code_digest()
+    if code is None:
+        return None
+    h = hashlib.sha256(_environment() + b"\0" + code)
+    h.update(f"\0{description}\0{float(rate_hz)!r}\0".encode())
+    h.update(source)
     return h.hexdigest()
 
 
-def load(k: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """``(time (n+1,), dtheta (n, 3), dv (n, 3))`` stored under key ``k``, or None (no cache,
-    no such file, or a file that cannot be read, which is then removed)."""
+def file_digest(path: Path) -> bytes:
+    """SHA-256 of a file's bytes (the ``source`` of :func:`key` for a file trajectory)."""
+    return hashlib.sha256(Path(path).read_bytes()).digest()
+
+
+def load(k: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(time (n+1,), dtheta (n, 3), dv (n, 3))`` stored under key ``k``, or None (no key,
+    no cache, no such file, or a file that cannot be used; one that cannot be parsed is
+    removed, to be replaced)."""
     d = directory()
-    if d is None:
+    if d is None or k is None or _code_digest() is None:
         return None
     path = d / f"{k}{_SUFFIX}"
     try:
         with np.load(path, allow_pickle=False) as z:
             time, dtheta, dv = (z[f] for f in _FIELDS)
-    except FileNotFoundError:
+        n = len(time) - 1
+        ok = (time.ndim == 1 and n >= 1 and dtheta.shape == (n, 3) and dv.shape == (n, 3)
+              and all(a.dtype == np.float64 for a in (time, dtheta, dv)))
+    except OSError:  # missing, or not readable by this user: not ours to remove
         return None
-    except Exception:  # damaged (truncated, empty, foreign): computed again
-        with contextlib.suppress(OSError):
-            path.unlink()
-        return None
-    n = len(time) - 1
-    if not (time.ndim == 1 and n >= 1 and dtheta.shape == (n, 3) and dv.shape == (n, 3)
-            and all(a.dtype == np.float64 for a in (time, dtheta, dv))):
+    except _DAMAGED:
+        ok = False
+    if not ok:
         with contextlib.suppress(OSError):
             path.unlink()
         return None
@@ -107,18 +179,19 @@ def load(k: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     return time, dtheta, dv
 
 
-def store(k: str, time: np.ndarray, dtheta: np.ndarray, dv: np.ndarray) -> None:
+def store(k: str | None, time: np.ndarray, dtheta: np.ndarray, dv: np.ndarray) -> None:
     """Store increments under key ``k`` (atomically, with the user's umask), then keep the
-    :data:`MAX_ENTRIES` files used last. Does nothing when the cache is off; a directory that
-    cannot be written only means no cache (the computation never fails for it)."""
+    :data:`MAX_ENTRIES` files used last. Does nothing without a key or a cache; a directory
+    that cannot be written only means no cache (the computation never fails for it)."""
     d = directory()
-    if d is None:
+    if d is None or k is None or _code_digest() is None:
         return
-    try:
-        def write(tmp: Path) -> None:
-            with open(tmp, "wb") as f:  # a file object: savez would add ".npz" to a name
-                np.savez(f, time=time, dtheta=dtheta, dv=dv)
 
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file object: savez would add ".npz" to a name
+            np.savez(f, time=time, dtheta=dtheta, dv=dv)
+
+    try:
         atomic_write(d / f"{k}{_SUFFIX}", write)
         _prune(d)
     except OSError:

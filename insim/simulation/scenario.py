@@ -151,8 +151,27 @@ one run's measurements and records: below 150 MB per flight hour."""
 
 
 @functools.lru_cache(maxsize=2)
+def _built(traj: TrajectorySpec) -> tuple:
+    """``(trajectory, source)``: the trajectory built once per process, and what it was built
+    from for :func:`insim.simulation.increment_cache.key`: empty for a flight made by the code
+    alone, the digest of the bytes of a trajectory file (None, so no disk cache, if the
+    file changed while it was read)."""
+    if traj.kind != "file":
+        return traj.build(), b""
+    path = resolve_path(dict(traj.params)["path"])
+    try:
+        before, source = path.stat(), increment_cache.file_digest(path)
+    except OSError:
+        return traj.build(), None  # which names the file
+    trajectory = traj.build()
+    after = path.stat()
+    same = (before.st_mtime_ns, before.st_size, before.st_ino) == (after.st_mtime_ns, after.st_size,
+                                                                   after.st_ino)
+    return trajectory, source if same else None
+
+
 def _trajectory(traj: TrajectorySpec):
-    return traj.build()
+    return _built(traj)[0]
 
 
 def _increments(traj: TrajectorySpec, rate_hz: float) -> ExactIncrements:
@@ -166,8 +185,8 @@ def _cached_increments(traj: TrajectorySpec, rate_hz: float) -> ExactIncrements:
     """:func:`_increments` of a flight short enough to keep (:func:`_cacheable`): per
     process, and on disk between commands (:mod:`insim.simulation.increment_cache`; the same
     bits as computing them)."""
-    files = (resolve_path(dict(traj.params)["path"]),) if traj.kind == "file" else ()
-    k = increment_cache.key(repr(traj), rate_hz, files)
+    source = _built(traj)[1]
+    k = None if source is None else increment_cache.key(repr(traj), rate_hz, source)
     stored = increment_cache.load(k)
     if stored is not None:
         return ExactIncrements(*stored)
