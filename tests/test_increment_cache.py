@@ -84,6 +84,20 @@ def test_a_file_flight_is_read_back_and_an_edited_file_is_not(cache_dir, tmp_pat
     assert (len(first.time), len(edited.time), len(_files(cache_dir))) == (9996, 4996, 2)
 
 
+def test_a_file_that_changes_while_it_is_built_gives_no_source(tmp_path):
+    f = tmp_path / "flight.txt"
+    f.write_text("first\n")
+    made, source = cache.built_from_file(f, lambda: f.read_text())
+    assert made == "first\n" and source == __import__("hashlib").sha256(b"first\n").digest()
+
+    def edited_meanwhile():
+        f.write_text("second, longer\n")
+        return "built"
+
+    assert cache.built_from_file(f, edited_meanwhile) == ("built", None)
+    assert cache.built_from_file(tmp_path / "missing", lambda: "error named") == ("error named", None)
+
+
 def test_the_key_changes_with_the_trajectory_the_rate_and_the_source():
     k = cache.key(repr(_traj()), 100.0)
     assert k == cache.key(repr(_traj()), 100.0)
@@ -127,7 +141,7 @@ def test_the_code_digest_follows_the_bytes_and_a_changed_file_turns_the_cache_of
     cache.store(k, np.zeros(3), np.zeros((2, 3)), np.zeros((2, 3)))
     assert cache.load(k) is not None
     os.utime(b, ns=(b.stat().st_atime_ns, b.stat().st_mtime_ns + 10**9))  # the source changed
-    assert cache.key("flight", 100.0) is None and cache.load(k) is None
+    assert cache.key("flight", 100.0) is None and cache.load(cache.key("flight", 100.0)) is None
     cache.store(cache.key("other", 100.0), np.zeros(3), np.zeros((2, 3)), np.zeros((2, 3)))
     assert len(_files(cache_dir)) == 1  # nothing more stored by this process
 

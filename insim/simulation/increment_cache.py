@@ -40,7 +40,9 @@ import platform
 import sys
 import time as _time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -59,6 +61,7 @@ CODE_PACKAGES = ("base", "formats", "simulation")
 ``__init__``): the simulation layer and the layers it may import."""
 _SUFFIX = ".increments.npz"
 _FIELDS = ("time", "dtheta", "dv")
+T = TypeVar("T")
 _DAMAGED = (ValueError, KeyError, EOFError, TypeError, zipfile.BadZipFile)
 """What parsing a damaged or foreign file raises (the file is then replaced)."""
 
@@ -147,9 +150,21 @@ def key(description: str, rate_hz: float, source: bytes = b"") -> str | None:
     return h.hexdigest()
 
 
-def file_digest(path: Path) -> bytes:
-    """SHA-256 of a file's bytes (the ``source`` of :func:`key` for a file trajectory)."""
-    return hashlib.sha256(Path(path).read_bytes()).digest()
+def built_from_file(path: Path, build: Callable[[], T]) -> tuple[T, bytes | None]:
+    """``(build(), source)``: what ``build`` makes of the file ``path``, and the SHA-256 of the
+    file's bytes read just before (the ``source`` of :func:`key`), or None (no disk cache)
+    if the file cannot be read or changed while ``build`` read it."""
+    path = Path(path)
+    try:
+        before, source = _stat(path), hashlib.sha256(path.read_bytes()).digest()
+    except OSError:
+        return build(), None  # which names the file if it cannot read it either
+    made = build()
+    try:
+        same = _stat(path) == before
+    except OSError:
+        same = False
+    return made, source if same else None
 
 
 def load(k: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -157,7 +172,7 @@ def load(k: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     no cache, no such file, or a file that cannot be used; one that cannot be parsed is
     removed, to be replaced)."""
     d = directory()
-    if d is None or k is None or _code_digest() is None:
+    if d is None or k is None:
         return None
     path = d / f"{k}{_SUFFIX}"
     try:
@@ -184,7 +199,7 @@ def store(k: str | None, time: np.ndarray, dtheta: np.ndarray, dv: np.ndarray) -
     :data:`MAX_ENTRIES` files used last. Does nothing without a key or a cache; a directory
     that cannot be written only means no cache (the computation never fails for it)."""
     d = directory()
-    if d is None or k is None or _code_digest() is None:
+    if d is None or k is None:
         return
 
     def write(tmp: Path) -> None:

@@ -158,16 +158,7 @@ def _built(traj: TrajectorySpec) -> tuple:
     file changed while it was read)."""
     if traj.kind != "file":
         return traj.build(), b""
-    path = resolve_path(dict(traj.params)["path"])
-    try:
-        before, source = path.stat(), increment_cache.file_digest(path)
-    except OSError:
-        return traj.build(), None  # which names the file
-    trajectory = traj.build()
-    after = path.stat()
-    same = (before.st_mtime_ns, before.st_size, before.st_ino) == (after.st_mtime_ns, after.st_size,
-                                                                   after.st_ino)
-    return trajectory, source if same else None
+    return increment_cache.built_from_file(resolve_path(dict(traj.params)["path"]), traj.build)
 
 
 def _trajectory(traj: TrajectorySpec):
