@@ -17,7 +17,7 @@ TINY = ["seeds=3", "trajectory.duration_s=240", "trajectory.lead_in_s=20", "imu.
 
 def insim(*args, cwd=None):
     exe = Path(sys.executable).with_name("insim")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "insim.cli"]
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "insim.experiments.cli"]
     return subprocess.run(cmd + list(args), capture_output=True, text=True, cwd=cwd, timeout=600,
                           env={**os.environ, "HYDRA_FULL_ERROR": "0"})
 
@@ -162,6 +162,23 @@ def test_the_workers_are_stopped_at_once_and_a_later_call_starts_new_ones():
     montecarlo.stop_workers()  # none left: nothing to do
     again = set(Parallel(n_jobs=2, backend="loky")(delayed(os.getpid)() for _ in range(4)))
     assert again and not again & pids
+
+
+def test_the_command_ends_with_its_streams_flushed_and_its_exit_handlers_run():
+    """:func:`cli.quick_exit`, the end of the console script, flushes both streams (block
+    buffered into pipes), runs the exit handlers and exits with its status, skipping only
+    the interpreter's teardown; the console script is :func:`cli.command`."""
+    code = ("import atexit, sys\n"
+            "from insim.experiments import cli\n"
+            "atexit.register(lambda: print('handler ran'))\n"
+            "print('result', end=' ')\n"
+            "print('note', end='', file=sys.stderr)\n"
+            "cli.quick_exit(3)\n"
+            "print('never')\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert (r.returncode, r.stdout, r.stderr) == (3, "result handler ran\n", "note")
+    pyproject = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    assert 'insim = "insim.experiments.cli:command"' in pyproject
 
 
 def test_prevalidate_in_process(capsys):

@@ -34,6 +34,17 @@ def test_normal_gravity_on_ellipsoid(lat_deg, g):
     assert earth.gravity(np.radians(lat_deg), 0.0) == pytest.approx(g, abs=2e-10)
 
 
+def test_gravity_from_the_radius_is_normal_gravity(rng):
+    """The strapdown step's form of normal gravity, with Somigliana's 1 / sqrt(1 - e^2 sin^2 L)
+    taken as R_N / a, is normal_gravity to its rounding (relative 4e-16) at any latitude and
+    height."""
+    for lat, h in zip(rng.uniform(-1.57, 1.57, 200), rng.uniform(-500.0, 2e4, 200), strict=True):
+        s2 = np.sin(lat) ** 2
+        R_N = earth.radii(lat)[1]
+        assert earth.normal_gravity_of_radius(s2, h, R_N) == pytest.approx(
+            earth.normal_gravity(s2, h), rel=4e-16, abs=0)
+
+
 def test_somigliana_grs80_known_answer():
     g45 = earth.somigliana(np.radians(45.0), 6378137.0, 6356752.3141, 9.7803267715, 9.8321863685)
     assert g45 == pytest.approx(9.806199203, abs=2e-9)

@@ -2,13 +2,14 @@
 truth by the one truth-to-block rule; and figures drawn from the stored results alone."""
 
 import dataclasses
+import shutil
 
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_module
 
 from insim.analysis import metrics
-from insim.experiments import config, montecarlo, plots, storage, tabulate, tasks
+from insim.experiments import config, montecarlo, outputs, plots, rundir, storage, tabulate, tasks
 from insim.navigation import ekf
 from insim.simulation import replay, scenario, trajectory
 
@@ -129,6 +130,67 @@ def test_results_without_a_track_give_no_flight_figure(spec, stored, tmp_path):
         result["series"].pop("track_lla", None)
     written = plots.study_figures(dataclasses.replace(spec, figure_runs=0), tables, tmp_path)
     assert {p.name for p in written} == {"nees.png", "distributions.png"}
+
+
+def _two_figure_processes(monkeypatch):
+    """outputs.run's figures in two processes (the overlapped path), on any machine; the
+    tables may not come first (they do only on the sequential path)."""
+    monkeypatch.setattr(plots, "figure_workers", lambda spec: 2)
+    first = montecarlo.study_tables
+
+    def tables_first(*args, **kwargs):
+        raise AssertionError("the tables came first")
+
+    monkeypatch.setattr(montecarlo, "study_tables", tables_first)
+    return first
+
+
+def test_figures_drawn_while_the_tables_are_built_are_those_drawn_after(spec, stored, tmp_path,
+                                                                      monkeypatch):
+    """With two figure processes, outputs.run(figures=...) draws the figures of the figure runs
+    while this process builds the tables, then those of the tables: the same figures, byte
+    for byte, as study_figures drawn after the tables, and the same tables and solutions."""
+    after, overlap = tmp_path / "after", tmp_path / "overlap"
+    shutil.copytree(stored, after)
+    shutil.copytree(stored, overlap)
+    tables = montecarlo.run_study(spec, after)
+    expected = plots.study_figures(spec, tables, after / "figures", n_jobs=1)
+    _two_figure_processes(monkeypatch)
+    t = outputs.run(spec, overlap, overlap / "figures")
+    assert sorted(p.name for p in t["figures"]) == sorted(p.name for p in expected)
+    assert len(expected) == 14
+    for p in expected:
+        assert (overlap / "figures" / p.name).read_bytes() == p.read_bytes(), p.name
+    for name in rundir.TABLE_NAMES:
+        assert (overlap / name).read_bytes() == (after / name).read_bytes(), name
+    assert [p.name for p in t["solutions"]] == [p.name for p in tables["solutions"]]
+
+
+def test_a_result_the_tables_find_damaged_while_drawing_is_recomputed_and_drawn(spec, stored,
+                                                                              tmp_path, monkeypatch):
+    """A stored result that reads only up to its data (found by the tables, in their thread,
+    while the figures are drawn) is recomputed with a note, and every figure drawn from the
+    results as they are then; the tables come out as those of the intact results."""
+    clean, copy = tmp_path / "clean", tmp_path / "copy"
+    shutil.copytree(stored, clean)
+    shutil.copytree(stored, copy)
+    montecarlo.run_study(spec, clean)
+    p = copy / "runs" / "m12_run00001.npz"  # run 1: not a figure run
+    data = bytearray(p.read_bytes())
+    i = data.find(b"nees_nav.npy")
+    data[i + 200:i + 260] = b"\xff" * 60
+    p.write_bytes(bytes(data))
+    first = _two_figure_processes(monkeypatch)
+    calls = []
+    monkeypatch.setattr(montecarlo, "study_tables",
+                        lambda *a, **k: calls.append(1) or first(*a, **k))
+    notes: list[str] = []
+    t = outputs.run(spec, copy, copy / "figures", note=notes.append)
+    assert notes == ["runs/m12_run00001.npz cannot be read; recomputing it"] and calls == [1]
+    assert len({p.name for p in t["figures"]}) == 14
+    assert all(p.stat().st_size > 10_000 for p in t["figures"])
+    for name in rundir.TABLE_NAMES:
+        assert (copy / name).read_bytes() == (clean / name).read_bytes(), name
 
 
 # --- the figures themselves -------------------------------------------------------------------

@@ -45,6 +45,23 @@ def test_gyro_bias_excites_schuler_oscillation():
     assert 2 * np.pi / w_s / 60 == pytest.approx(84.4, abs=0.3)
 
 
+@pytest.mark.parametrize("d", [0.0, 1e-13, -3e-11, 2e-8, -4.9e-8, 6e-8, -1e-6, 9.9e-5, 2e-4, -0.3])
+def test_midpoint_terms_from_the_extrapolated_ones_are_exact(d):
+    """The step takes the sine, cosine and radii of the latitude midpoint from those of the
+    extrapolated midpoint (Taylor's formula in their distance d, exact beyond its ranges):
+    equal to the direct values to their rounding (2 ulp) at every latitude, on both sides of
+    each range limit (1e-4 rad for the sine and cosine, 5e-8 rad for the radii)."""
+    for lat0 in np.linspace(-1.55, 1.55, 63):
+        s0, c0 = np.sin(lat0), np.cos(lat0)
+        RM0, RN0 = earth.radii(lat0)
+        lat = lat0 + d
+        s, c, RM, RN = strapdown._moved.py_func(lat, lat0, s0, c0, RM0, RN0)
+        assert abs(s - np.sin(lat)) <= 2.3e-16 and abs(c - np.cos(lat)) <= 2.3e-16
+        RM_e, RN_e = earth.radii(lat)
+        assert RM == pytest.approx(RM_e, rel=4.5e-16, abs=0)
+        assert RN == pytest.approx(RN_e, rel=4.5e-16, abs=0)
+
+
 def test_bad_increment_shapes():
     with pytest.raises(ValueError, match="`dtheta` and `dv`"):
         strapdown.mechanize(np.zeros(3), np.zeros(3), np.eye(3), np.zeros((5, 3)),

@@ -102,8 +102,20 @@ def normal_gravity(s2, h):
     """WGS84 normal gravity (m/s^2, positive down) from ``s2 = sin^2 L`` and the height ``h``
     (m): Somigliana's formula with the WGS84 constants times the second-order free-air
     correction ``1 - 2/a (1 + f + m - 2 f sin^2 L) h + 3 h^2 / a^2`` [1]_ (eqs. 4-1, 4-3)."""
-    return _somigliana(s2, E2, K_SOMIGLIANA, GAMMA_E) * (
-        1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 / (A * A) * h * h)
+    return _somigliana(s2, E2, K_SOMIGLIANA, GAMMA_E) * _free_air(s2, h)
+
+
+@njit(cache=True, inline="always")
+def _free_air(s2, h):
+    return 1.0 - 2.0 / A * (1.0 + F + M_RATIO - 2.0 * F * s2) * h + 3.0 / (A * A) * h * h
+
+
+@njit(cache=True, inline="always")
+def normal_gravity_of_radius(s2, h, R_N):
+    """:func:`normal_gravity` with the prime-vertical radius ``R_N`` of the same latitude
+    (:func:`radii_of_sin`) at hand: Somigliana's ``1 / sqrt(1 - e^2 sin^2 L)`` is ``R_N /
+    a``, which spares a square root and a division (the strapdown step's form)."""
+    return GAMMA_E * (1.0 + K_SOMIGLIANA * s2) * (R_N / A) * _free_air(s2, h)
 
 
 @njit(cache=True, inline="always")
@@ -129,7 +141,8 @@ def transport_rate_of(s, c, R_M, R_N, h, v_N, v_E):
     """``omega_en_n = (v_E / (R_N + h), -v_N / (R_M + h), -v_E tan L / (R_N + h))`` (3-tuple,
     rad/s) from ``s = sin L``, ``c = cos L``, the radii of that latitude
     (:func:`radii_of_sin`), the height ``h`` (m) and the north/east velocity (m/s) [2]_."""
-    return v_E / (R_N + h), -v_N / (R_M + h), -v_E * s / c / (R_N + h)
+    w_N = v_E / (R_N + h)
+    return w_N, -v_N / (R_M + h), -w_N * s / c
 
 
 @njit(cache=True, inline="always")

@@ -442,7 +442,7 @@ def launch(task: Callable, argv: list[str] | None = None, prog: str = "insim") -
 
 
 def _experiment(spec, cfg, out_dir: Path):
-    from . import montecarlo, report
+    from . import outputs, report
 
     if spec.kind == "export":
         from ..simulation import replay, scenario
@@ -456,22 +456,51 @@ def _experiment(spec, cfg, out_dir: Path):
         print(f"insim export: run {e['run']} of seed {spec.seed} -> "
               + ", ".join(str(p) for p in paths.values()))
         return
-    tables = montecarlo.run_study(spec, out_dir)
-    if spec.figures:
-        from . import plots, progress
-
-        jobs = plots.study_figure_jobs(spec, tables, out_dir / "figures")
-        n = plots.figure_workers(spec)
-        progress.phase(f"drawing {len(jobs)} figures into {out_dir / 'figures'} "
-                       f"({n} process{'es' if n > 1 else ''})", spec.progress)
-        plots.draw(jobs, n)
+    tables = outputs.run(spec, out_dir, out_dir / "figures" if spec.figures else None)
     print(report.console_summary(spec, tables, out_dir))
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``insim`` console script."""
+    """The ``insim`` command (``argv`` default: the command line)."""
     launch(_experiment, argv)
 
 
-if __name__ == "__main__":
+def command() -> NoReturn:
+    """Entry point of the ``insim`` console script: :func:`main`, then :func:`quick_exit`."""
     main()
+    quick_exit(0)
+
+
+def quick_exit(status: int) -> NoReturn:
+    """End a command whose work is done and written, as the interpreter would but without
+    its teardown of every module a study loaded (pandas, scipy, matplotlib, numba), which
+    frees what the process is about to drop anyway: about 0.4 s of every command. It waits
+    for the threads still running (none but daemons, normally), flushes the standard streams,
+    runs the exit handlers (logging's, multiprocessing's) and flushes again; a failed flush
+    makes a zero status 120, as at the interpreter's own exit. The command's worker processes
+    are stopped before (:func:`launch`). For the entry point of a command only (the process
+    ends), never for a library call."""
+    import atexit
+    import threading
+
+    for thread in threading.enumerate():
+        if thread is not threading.current_thread() and not thread.daemon:
+            thread.join()
+    failed = False
+
+    def flush():
+        nonlocal failed
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # a closed pipe (insim | head), a full disk
+                failed = True
+
+    flush()
+    atexit._run_exitfuncs()
+    flush()
+    os._exit(120 if failed and status == 0 else status)
+
+
+if __name__ == "__main__":
+    command()

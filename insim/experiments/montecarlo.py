@@ -1,5 +1,5 @@
 """Monte Carlo execution: seeds x models, parallel, resumable (:func:`execute`), and a whole
-study (:func:`run_study`: the runs, then the tables).
+study (:func:`run_study`: the runs, then its outputs, by default the tables).
 
 One task is one run index r (:func:`insim.experiments.tasks.run_task`): it realises the
 scenario once (``SeedSequence(seed, spawn_key=(r,))``) and runs every requested model on the
@@ -11,19 +11,22 @@ A rerun into the same directory reuses every stored result whose fingerprint mat
 computes only what is missing, so an interrupted study resumes and the tables
 (:mod:`insim.experiments.tabulate`) come out identical. Run 0's results also carry the flown
 ground track, and the figure runs' the per-epoch figure series, so the figures
-(:mod:`insim.experiments.plots`, drawn by the caller) need nothing but the stored results.
+(:mod:`insim.experiments.plots`, drawn by :mod:`insim.experiments.outputs` or the caller)
+need nothing but the stored results.
 
 The runner imports neither the configuration nor the plots, nor the tables with their pandas
-and ``scipy.stats`` (:mod:`~insim.experiments.tabulate` is imported in a background thread
-while the workers compute): a command that stops at a bad value does not load them.
+and ``scipy.stats`` at its own import (:mod:`~insim.experiments.tabulate`, and what the
+caller names, are imported in a background thread while the workers compute): a command that
+stops at a bad value does not load them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
 from . import progress, rundir
@@ -59,14 +62,16 @@ def _backend(spec: StudySpec):
             cluster.close()
 
 
-def _prefetch_tables_imports() -> None:
-    """Import :mod:`insim.experiments.tabulate` (pandas, ``scipy.stats``) in a background
-    thread while the workers compute, rather than after them."""
+def _prefetch(modules: Iterable[str]) -> None:
+    """Import ``modules`` of :mod:`insim.experiments` (the tables with pandas and
+    ``scipy.stats``; the figures with matplotlib) in a background thread while the workers
+    compute, rather than after them."""
     def imports():
         with contextlib.suppress(Exception):
-            from . import tabulate  # noqa: F401
+            for name in modules:
+                importlib.import_module(f"{__package__}.{name}")
 
-    threading.Thread(target=imports, name="insim-table-imports", daemon=True).start()
+    threading.Thread(target=imports, name="insim-imports", daemon=True).start()
 
 
 def stop_workers() -> None:
@@ -131,9 +136,10 @@ def missing(spec: StudySpec, out_dir: Path, note: Note | None = None,
 
 
 def execute(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note,
-            redo: Iterable[tuple[str, int]] = ()) -> int:
+            redo: Iterable[tuple[str, int]] = (), prefetch: Iterable[str] = ("tabulate",)) -> int:
     """Compute every missing (model, run) of a study into ``out_dir/runs`` (see
-    :func:`missing`; ``redo`` forces some); returns how many tasks ran.
+    :func:`missing`; ``redo`` forces some); returns how many tasks ran. The modules of
+    :mod:`insim.experiments` named in ``prefetch`` are imported while the workers compute.
 
     Raises :class:`~insim.experiments.rundir.RunDirError` before computing anything if the
     directory holds another configuration's results. An interruption (Ctrl-C) leaves every
@@ -148,7 +154,7 @@ def execute(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note,
     fps = {m: fingerprint(spec, m) for m in spec.models}
     tasks = [(run, models) for run, models in sorted(todo.items())]
     if len(tasks) > 1 and spec.backend != "threading":
-        _prefetch_tables_imports()
+        _prefetch(prefetch)
     with _backend(spec) as backend:
         n_jobs = 1 if len(tasks) == 1 else spec.n_jobs
         par = Parallel(n_jobs=n_jobs, backend=None if backend == "dask" else backend,
@@ -163,34 +169,44 @@ def execute(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note,
     return len(tasks)
 
 
-def run_study(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note) -> dict:
-    """Execute what is missing, write the tables and the solution files
-    (:func:`insim.experiments.tabulate.write_solutions`); returns the tables (see
-    :func:`insim.experiments.tabulate.build`) with ``"solutions"``, the solution paths.
+def run_study(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note,
+              outputs: Outputs | None = None, prefetch: Iterable[str] = ("tabulate",)) -> dict:
+    """Execute what is missing, then write the study's outputs: ``outputs(spec, out_dir,
+    note)``, by default :func:`study_tables` (the tables and the solution files); returns
+    what it returns (:func:`insim.experiments.outputs.run` adds the figures). The modules of
+    :mod:`insim.experiments` in ``prefetch`` are imported while the runs compute.
 
     Holds the run directory's lock throughout (:class:`~insim.experiments.rundir.RunDirLock`,
-    re-entrant: the ``insim`` command already holds it). A stored result found unreadable
-    only when the tables are built is recomputed, with a note. Figures are the caller's:
-    ``insim.experiments.plots.study_figures(spec, tables, out_dir / "figures")`` draws them
-    from the stored results alone.
+    re-entrant: the ``insim`` command already holds it).
     """
     out_dir = Path(out_dir)
     check_results(spec, out_dir)  # refuse before writing anything, the lock file included
     with RunDirLock(out_dir):
-        execute(spec, out_dir, note)  # checks again, now under the lock
-        # pandas and scipy.stats, for the tables only: execute imported them in the
-        # background while the runs computed (:func:`_prefetch_tables_imports`)
-        from . import tabulate
+        execute(spec, out_dir, note, prefetch=prefetch)  # checks again, now under the lock
+        return (outputs or study_tables)(spec, out_dir, note)
 
-        try:
-            t = tabulate.build(spec, out_dir)
-        except tabulate.DamagedResults as e:
-            if note is not None:
-                _note_files(note, e.paths, "cannot be read", "cannot be read")
-            execute(spec, out_dir, note, redo=e.keys)
-            t = tabulate.build(spec, out_dir)
-        t["solutions"] = tabulate.write_solutions(spec, t["results"], out_dir)
-        return t
+
+Outputs = Callable[[StudySpec, Path, "Note | None"], dict]
+"""What a study writes after its runs (:func:`run_study`): called with the spec, the run
+directory and the note function."""
+
+
+def study_tables(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note) -> dict:
+    """Write the tables and the solution files
+    (:func:`insim.experiments.tabulate.write_solutions`) from the stored results; returns the
+    tables (see :func:`insim.experiments.tabulate.build`) with ``"solutions"``, the solution
+    paths. A stored result found unreadable only now is recomputed, with a note."""
+    from . import tabulate
+
+    try:
+        t = tabulate.build(spec, out_dir)
+    except tabulate.DamagedResults as e:
+        if note is not None:
+            _note_files(note, e.paths, "cannot be read", "cannot be read")
+        execute(spec, out_dir, note, redo=e.keys)
+        t = tabulate.build(spec, out_dir)
+    t["solutions"] = tabulate.write_solutions(spec, t["results"], out_dir)
+    return t
 
 
 # --- the run directory around a study -------------------------------------------------------

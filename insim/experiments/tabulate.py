@@ -35,6 +35,7 @@ References
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -79,8 +80,11 @@ class DamagedResults(RuntimeError):
         self.keys, self.paths = keys, paths
 
 
-def load_all(spec: StudySpec, out_dir: Path) -> dict[tuple[str, int], dict]:
-    """Every stored result of the study, each checked against this configuration.
+def load_all(spec: StudySpec, out_dir: Path, runs: Iterable[int] | None = None,
+             loaded: dict | None = None) -> dict[tuple[str, int], dict]:
+    """Every stored result of the study (of its ``runs`` only, if given), each checked
+    against this configuration; those in ``loaded`` (by (model, run), as this function
+    returned them) are taken from it, not read again.
 
     Raises :class:`~insim.experiments.rundir.RunDirError` if a result's fingerprint is
     another configuration's, and :class:`DamagedResults` if some are missing, cannot be read
@@ -89,8 +93,12 @@ def load_all(spec: StudySpec, out_dir: Path) -> dict[tuple[str, int], dict]:
     out_dir = Path(out_dir)
     fps = {m: fingerprint(spec, m) for m in spec.models}
     out, bad, bad_paths = {}, [], []
+    runs = range(spec.seeds) if runs is None else [r for r in runs if 0 <= r < spec.seeds]
     for name in spec.models:
-        for run in range(spec.seeds):
+        for run in runs:
+            if loaded is not None and (name, run) in loaded:
+                out[(name, run)] = loaded[(name, run)]
+                continue
             p = run_path(out_dir, name, run)
             r = load_result(p)
             if r is not None and r["fingerprint"] != fps[name]:
@@ -379,13 +387,14 @@ def outages_table(results: dict, model_order, smoothed: bool = False) -> pd.Data
     return pd.concat(frames, ignore_index=True)
 
 
-def build(spec: StudySpec, out_dir: Path) -> dict[str, pd.DataFrame]:
+def build(spec: StudySpec, out_dir: Path, loaded: dict | None = None) -> dict[str, pd.DataFrame]:
     """Build and write runs, summary, compare and nees tables from the stored results.
 
-    Every stored result is checked against this configuration first (:func:`load_all`).
+    Every stored result is checked against this configuration first (:func:`load_all`;
+    ``loaded``: results of it already loaded so, by (model, run), not read again).
     """
     out_dir = Path(out_dir)
-    results = load_all(spec, out_dir)
+    results = load_all(spec, out_dir, loaded=loaded)
     runs = runs_table(results, spec.models, spec.smoother)
     ex = spec.exclude_inconsistent
     t = {"runs": runs, "summary": summary_table(runs, ex),

@@ -36,6 +36,12 @@ atomic increments and decrements per IMU sample, half the cost of the per-sample
 third of the filter's run time. No division in the filter has a zero divisor on finite data;
 a run that goes non-finite is caught by the divergence tests (or, as before, by
 ``LinAlgError`` from the update's solve when the covariance went non-finite in a propagation).
+
+numba's cache of a kernel is keyed on its own file: a kernel that inlines pieces of another
+module (here :func:`insim.navigation.strapdown.step` and the :mod:`insim.base.earth` terms
+it takes) keeps the cached code of the old pieces after an edit of theirs alone. An edit of
+those pieces therefore comes with one of this file, such as this note's record of the last:
+the strapdown step's midpoint terms by Taylor's formula (:func:`insim.navigation.strapdown._moved`).
 """
 
 from __future__ import annotations

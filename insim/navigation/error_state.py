@@ -29,6 +29,10 @@ Over a propagation interval T the sensor columns of ``F T`` are the exact integr
 by sample, so the coupling stays exact when P is propagated slower than the IMU rate.
 ``Phi = I + F T + (F T)^2 / 2`` and ``Q_d = Q_c T + (F Q_c + Q_c F^T) T^2 / 2`` (the
 trapezoidal/Van Loan expansion to second order; Q_c is diagonal).
+
+numba caches a compiled kernel on its own file, so an edit of the inlined
+:mod:`insim.base.earth` terms alone would leave this file's kernels with the old ones: such
+an edit comes with one of this file (the last: the transport rate with one division fewer).
 """
 
 from __future__ import annotations

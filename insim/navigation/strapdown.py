@@ -40,6 +40,7 @@ from ..base.rotations import quat_mult, quat_normalize_into, quat_to_dcm, quat_t
 R6, R12 = 1.0 / 6.0, 1.0 / 12.0
 """The coefficients 1/6 and 1/12 of the rotation, sculling and coning terms (multiplied, not
 divided: a division costs several multiplications)."""
+INV_A = 1.0 / earth.A
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -70,7 +71,7 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     RM_m, RN_m = earth.radii_of_sin(s_m)
     wie = earth.earth_rate_of(s_m, c_m)
     wen = earth.transport_rate_of(s_m, c_m, RM_m, RN_m, h_m, vn_m, ve_m)
-    g = earth.normal_gravity(s_m * s_m, h_m)
+    g = earth.normal_gravity_of_radius(s_m * s_m, h_m, RN_m)
     zx, zy, zz = (wie[0] + wen[0]) * dt, (wie[1] + wen[1]) * dt, (wie[2] + wen[2]) * dt
 
     # sculling-corrected body velocity increment
@@ -116,21 +117,49 @@ def step(nav, nav_prev, dth, dv, dth_prev, dv_prev, dt, C):
     h_mid = 0.5 * (nav[2] + h_new)
     vn_mid, ve_mid = 0.5 * (vn0 + nav[3]), 0.5 * (ve0 + nav[4])
     lat_mid = nav[0] + 0.5 * vn_mid / (RM_m + h_mid) * dt
-    s_mid, c_mid = math.sin(lat_mid), math.cos(lat_mid)
-    R_M, R_N = earth.radii_of_sin(s_mid)
-    nav[0] += vn_mid / (R_M + h_mid) * dt
-    nav[1] += ve_mid / ((R_N + h_mid) * c_mid) * dt
+    s_mid, c_mid, R_M, R_N = _moved(lat_mid, lat_m, s_m, c_m, RM_m, RN_m)
+    # the latitude and longitude rates are the transport rate's terms -v_N / (R_M + h) and
+    # v_E / (R_N + h) (over cos L) of the midpoint, which the attitude below uses too
+    wen = earth.transport_rate_of(s_mid, c_mid, R_M, R_N, h_mid, vn_mid, ve_mid)
+    nav[0] -= wen[1] * dt
+    nav[1] += wen[0] / c_mid * dt
     nav[2] = h_new
 
     # attitude: omega_in at the midpoint with the updated velocity
     wie = earth.earth_rate_of(s_mid, c_mid)
-    wen = earth.transport_rate_of(s_mid, c_mid, R_M, R_N, h_mid, vn_mid, ve_mid)
     qn = rotvec_to_quat(-(wie[0] + wen[0]) * dt, -(wie[1] + wen[1]) * dt, -(wie[2] + wen[2]) * dt)
     bx = dth[0] + (dth_prev[1] * dth[2] - dth_prev[2] * dth[1]) * R12
     by = dth[1] + (dth_prev[2] * dth[0] - dth_prev[0] * dth[2]) * R12
     bz = dth[2] + (dth_prev[0] * dth[1] - dth_prev[1] * dth[0]) * R12
     qb = rotvec_to_quat(bx, by, bz)
     quat_normalize_into(quat_mult(qn, quat_mult(nav[6:10], qb)), nav[6:10])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _moved(lat, lat0, s0, c0, RM0, RN0):
+    """``(sin, cos, R_M, R_N)`` of the latitude ``lat`` from those of a latitude ``lat0``
+    close to it (``s0``, ``c0``; :func:`insim.base.earth.radii_of_sin`), by Taylor's formula
+    in ``d = lat - lat0``: to d^3 for the sine and cosine while ``|d| < 1e-4`` rad (the first
+    term left out, d^4 / 24, is below 5e-18, under their rounding), to first order for the
+    radii while ``|d| < 5e-8`` rad (``d ln R_N / dL = e^2 sin L cos L / w``, ``d ln R_M / dL =
+    3 e^2 sin L cos L / w`` with ``1 / w = (R_N / a)^2``; the second-order terms, under
+    ``2 e^2 d^2``, are below 4e-17), and exactly beyond. In the strapdown step, ``d`` is the
+    distance from the extrapolated midpoint to the midpoint, about 1e-13 rad in flight and
+    2e-8 rad at the first step: this spares a sine, a cosine, a square root and two
+    divisions per step."""
+    d = lat - lat0
+    if abs(d) < 1e-4:
+        d2 = d * d
+        a, b = 1.0 - 0.5 * d2, d * (1.0 - d2 * R6)
+        s, c = s0 * a + c0 * b, c0 * a - s0 * b
+    else:
+        s, c = math.sin(lat), math.cos(lat)
+    if abs(d) < 5e-8:
+        r = RN0 * INV_A
+        k = earth.E2 * s0 * c0 * d * (r * r)
+        return s, c, RM0 * (1.0 + 3.0 * k), RN0 * (1.0 + k)
+    RM, RN = earth.radii_of_sin(s)
+    return s, c, RM, RN
 
 
 @njit(cache=True, error_model="numpy")

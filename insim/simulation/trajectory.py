@@ -22,6 +22,10 @@ output. The strapdown then reproduces the truth to its own algorithmic error.
 References
 ----------
 .. [1] P. D. Groves (2013), eqs. 2.56 (Euler rates), 5.53-5.54 (NED velocity equation).
+
+numba caches a compiled kernel on its own file, so an edit of the inlined
+:mod:`insim.base.earth` terms alone would leave this file's kernels with the old ones: such
+an edit comes with one of this file (the last: the transport rate with one division fewer).
 """
 
 from __future__ import annotations

@@ -30,9 +30,11 @@ from .study import (
     passes_figure,
     passes_figure_jobs,
     passes_figures,
+    run_figure_jobs,
     study_figure_jobs,
     study_figures,
     study_turns,
+    table_figure_jobs,
 )
 from .style import (
     FRD,
@@ -64,6 +66,6 @@ __all__ = ["DIST_METRICS", "ERROR_FIGURES", "FRD", "GAP_COLOR", "MODEL_COLORS", 
            "fill_band", "frozen",
            "inside", "model_color", "model_figure_jobs", "model_figures", "nees_figure",
            "normalised_figure", "passes_figure", "passes_figure_jobs", "passes_figures",
-           "per_model_figure", "save", "shade_gaps", "shade_spans", "shade_turns", "sigma_figure",
-           "stored_track", "study_figure_jobs", "study_figures", "study_turns", "thin", "thin_band",
-           "trajectory_figure", "turn_spans"]
+           "per_model_figure", "run_figure_jobs", "save", "shade_gaps", "shade_spans", "shade_turns",
+           "sigma_figure", "stored_track", "study_figure_jobs", "study_figures", "study_turns",
+           "table_figure_jobs", "thin", "thin_band", "trajectory_figure", "turn_spans"]

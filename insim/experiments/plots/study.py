@@ -279,31 +279,54 @@ def figure_workers(spec) -> int:
 
 
 def study_figure_jobs(spec, tables: dict, out_dir: Path) -> list[Job]:
-    """The jobs (:func:`draw`) of :func:`study_figures`."""
+    """The jobs (:func:`draw`) of :func:`study_figures`: the flight, those of the tables
+    (:func:`table_figure_jobs`), then those of the figure runs."""
+    runs = run_figure_jobs(spec, tables["results"], out_dir, tables.get("smoothed"))
+    flight = runs[:1] if stored_track(tables["results"]) is not None else []
+    return flight + table_figure_jobs(spec, tables, out_dir) + runs[len(flight):]
+
+
+def run_figure_jobs(spec, results: dict, out_dir: Path, smoothed: dict | None = None) -> list[Job]:
+    """The jobs of the figures that need only the stored results of the figure runs: the
+    flight (from run 0's track) and the per-epoch figures of each figure run
+    (:func:`model_figure_jobs`; with ``smoothed``, the smoothed pass's results by (model,
+    run), those of the smoothed pass and the passes compared, :func:`passes_figure_jobs`).
+    ``results`` by (model, run) may hold only the figure runs and run 0."""
+    out_dir = Path(out_dir)
+    jobs: list[Job] = []
+    track = stored_track(results)
+    if track is not None:
+        jobs.append(partial(_saved, partial(trajectory_figure, *track, gaps=_first_gaps(results)),
+                            out_dir / "trajectory"))
+    for run in range(min(spec.figure_runs, spec.seeds)):
+        jobs += model_figure_jobs(results, run, list(spec.models), out_dir)
+        if smoothed is not None:
+            jobs += model_figure_jobs(smoothed, run, list(spec.models), out_dir / "smoothed")
+            jobs += passes_figure_jobs(results, smoothed, run, list(spec.models), out_dir)
+    return jobs
+
+
+def table_figure_jobs(spec, tables: dict, out_dir: Path) -> list[Job]:
+    """The jobs of the figures drawn from a study's tables: the run-averaged NEES (when any
+    run has truth) and the distributions of the runs' scores (more than one run)."""
     out_dir = Path(out_dir)
     jobs: list[Job] = []
     results = tables["results"]
-    first = min(results, key=lambda k: k[1], default=None)
-    gaps = None if first is None else results[first]["series"].get("gaps")
-    turns = study_turns(results)
-    track = stored_track(results)
-    if track is not None:
-        jobs.append(partial(_saved, partial(trajectory_figure, *track, gaps=gaps),
-                            out_dir / "trajectory"))
     if len(tables["nees"]) and tables["nees"]["anees_nav"].notna().any():
-        jobs.append(partial(_saved, partial(nees_figure, tables["nees"], gaps=gaps, turns=turns,
+        jobs.append(partial(_saved, partial(nees_figure, tables["nees"], gaps=_first_gaps(results),
+                                            turns=study_turns(results),
                                             skip_s=float(getattr(spec, "skip_s", 0.0))),
                             out_dir / "nees"))
     if spec.seeds > 1:
         jobs.append(partial(_saved, partial(distribution_figure, tables["runs"], DIST_METRICS),
                             out_dir / "distributions"))
-    for run in range(min(spec.figure_runs, spec.seeds)):
-        jobs += model_figure_jobs(results, run, list(spec.models), out_dir)
-        if "smoothed" in tables:
-            jobs += model_figure_jobs(tables["smoothed"], run, list(spec.models), out_dir / "smoothed")
-            jobs += passes_figure_jobs(results, tables["smoothed"], run, list(spec.models), out_dir)
     return jobs
 
+
+def _first_gaps(results: dict):
+    """The GNSS gaps of the first stored run (every run of a study has the same), or None."""
+    first = min(results, key=lambda k: k[1], default=None)
+    return None if first is None else results[first]["series"].get("gaps")
 
 Job = partial
 """A figure job: called, it draws one figure, saves it and returns its PNG path in a list."""
@@ -320,9 +343,10 @@ def _saved(make, path: Path) -> list[Path]:
 
 def draw(jobs: list[Job], n_jobs: int = 1) -> list[Path]:
     """Run figure jobs, in ``n_jobs`` processes (joblib's loky backend, whose workers a
-    study's runs leave warm) when more than one; the written PNG paths in the jobs' order.
-    Each job carries only the arrays of its own figure, so handing it over is cheap; the
-    figures are the same however they are drawn (the rendering is deterministic)."""
+    study's runs leave warm) when more than one, at most one per job; the written PNG paths
+    in the jobs' order. Each job carries only the arrays of its own figure, so handing it
+    over is cheap; the figures are the same however they are drawn (the rendering is
+    deterministic)."""
     if n_jobs <= 1 or len(jobs) < 2:
         return [p for job in jobs for p in job()]
     from joblib import Parallel, delayed
