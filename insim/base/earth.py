@@ -29,6 +29,8 @@ from numba import njit
 
 A = 6378137.0
 """Semi-major axis in m [1]_."""
+INV_A = 1.0 / A
+"""Its reciprocal (1/m), for the compiled loops: multiplied, not divided."""
 F = 1.0 / 298.257223563
 """Flattening [1]_."""
 E2 = F * (2.0 - F)
@@ -115,7 +117,7 @@ def normal_gravity_of_radius(s2, h, R_N):
     """:func:`normal_gravity` with the prime-vertical radius ``R_N`` of the same latitude
     (:func:`radii_of_sin`) at hand: Somigliana's ``1 / sqrt(1 - e^2 sin^2 L)`` is ``R_N /
     a``, which spares a square root and a division (the strapdown step's form)."""
-    return GAMMA_E * (1.0 + K_SOMIGLIANA * s2) * (R_N / A) * _free_air(s2, h)
+    return GAMMA_E * (1.0 + K_SOMIGLIANA * s2) * (R_N * INV_A) * _free_air(s2, h)
 
 
 @njit(cache=True, inline="always")

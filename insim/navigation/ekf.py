@@ -41,7 +41,8 @@ numba's cache of a kernel is keyed on its own file: a kernel that inlines pieces
 module (here :func:`insim.navigation.strapdown.step` and the :mod:`insim.base.earth` terms
 it takes) keeps the cached code of the old pieces after an edit of theirs alone. An edit of
 those pieces therefore comes with one of this file, such as this note's record of the last:
-the strapdown step's midpoint terms by Taylor's formula (:func:`insim.navigation.strapdown._moved`).
+the strapdown step's midpoint terms by Taylor's formula (:func:`insim.navigation.strapdown._moved`)
+and its gravity from the prime-vertical radius (:func:`insim.base.earth.normal_gravity_of_radius`).
 """
 
 from __future__ import annotations

@@ -40,7 +40,6 @@ from ..base.rotations import quat_mult, quat_normalize_into, quat_to_dcm, quat_t
 R6, R12 = 1.0 / 6.0, 1.0 / 12.0
 """The coefficients 1/6 and 1/12 of the rotation, sculling and coning terms (multiplied, not
 divided: a division costs several multiplications)."""
-INV_A = 1.0 / earth.A
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -155,7 +154,7 @@ def _moved(lat, lat0, s0, c0, RM0, RN0):
     else:
         s, c = math.sin(lat), math.cos(lat)
     if abs(d) < 5e-8:
-        r = RN0 * INV_A
+        r = RN0 * earth.INV_A
         k = earth.E2 * s0 * c0 * d * (r * r)
         return s, c, RM0 * (1.0 + 3.0 * k), RN0 * (1.0 + k)
     RM, RN = earth.radii_of_sin(s)
