@@ -146,6 +146,30 @@ def test_the_runs_start_before_the_tables_libraries_are_imported(tmp_path):
     assert (tmp_path / "out" / "summary.csv").is_file()
 
 
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_the_imports_run_beside_workers_only_and_the_process_waits_for_them(tmp_path, monkeypatch,
+                                                                            n_jobs):
+    """Beside runs in this process (one job) a thread of imports would only take turns with
+    them (the kernels hold the GIL); beside workers it is not a daemon, so a process that
+    ends at once (Ctrl-C) is not torn down under an import (a crash, SIGSEGV)."""
+    import threading
+
+    from insim.experiments import montecarlo
+
+    started = []
+    start = threading.Thread.start
+
+    def watched(thread):
+        started.append((thread.name, thread.daemon))
+        start(thread)
+
+    monkeypatch.setattr(threading.Thread, "start", watched)
+    spec = cli.compose_spec(TINY + ["figures=false", f"n_jobs={n_jobs}"])
+    montecarlo.execute(spec, tmp_path / "out", note=None)
+    imports = [daemon for name, daemon in started if name == "insim-imports"]
+    assert imports == ([] if n_jobs == 1 else [False])
+
+
 def test_the_workers_are_stopped_at_once_and_a_later_call_starts_new_ones():
     """:func:`montecarlo.stop_workers` (the end of the command) stops the idle loky workers
     that joblib keeps for reuse, rather than leaving the interpreter's exit to wait for them."""

@@ -425,8 +425,85 @@ def test_an_unusable_run_directory_exits_2_before_any_work(tmp_path, case):
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
 
 
-def test_ctrl_c_prints_one_line_and_a_rerun_resumes_to_identical_tables(tmp_path):
-    args = [*TINY[:3], "seeds=16", *TINY[4:]]
+def test_a_ctrl_c_while_a_result_is_written_comes_once_the_file_is_in_place(tmp_path, monkeypatch):
+    """Raised inside ``numpy.savez``, a KeyboardInterrupt could leave its zip file half
+    closed and come out as a ValueError traceback (seen in CI): the write holds it."""
+    savez = np.savez
+
+    def interrupted(*a, **k):
+        os.kill(os.getpid(), signal.SIGINT)  # Python raises it at the next bytecode
+        time.sleep(0.01)
+        return savez(*a, **k)
+
+    monkeypatch.setattr(storage.np, "savez", interrupted)
+    path = tmp_path / "runs" / "m6_run00000.npz"
+    with pytest.raises(KeyboardInterrupt):
+        storage.save_result(path, {"row": {"a": 1.0}, "series": {"x": np.arange(3.0)}}, "fp")
+    assert storage.load_result(path)["row"] == {"a": 1.0}
+    assert [p.name for p in path.parent.iterdir()] == [path.name]  # no temporary file left
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_ctrl_c_while_the_workers_stop_is_one_line_too(tmp_path, monkeypatch, capsys):
+    """The results and tables are written; a Ctrl-C as the command stops its workers gives
+    the same line and status as one during the runs, not a traceback."""
+    def interrupted():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(montecarlo, "stop_workers", interrupted)
+    with pytest.raises(SystemExit) as e:
+        cli.main([*TINY, f"hydra.run.dir={tmp_path / 'out'}"])
+    assert e.value.code == 130
+    assert capsys.readouterr().err.strip().splitlines()[-1] == MESSAGE_INTERRUPTED
+    assert (tmp_path / "out" / "summary.csv").is_file()
+
+
+def test_a_ctrl_c_is_held_only_in_the_main_thread_and_only_from_the_default_handler():
+    import threading
+
+    from insim.base.files import interrupt_held
+
+    seen = []
+    thread = threading.Thread(target=lambda: seen.append(_held_in_this_thread(interrupt_held)))
+    thread.start()
+    thread.join()
+    assert seen == [signal.default_int_handler]  # another thread: the handler is not touched
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with interrupt_held():  # an ignored SIGINT stays ignored
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    with interrupt_held():  # no Ctrl-C: nothing is raised
+        pass
+
+
+def _held_in_this_thread(interrupt_held):
+    with interrupt_held():
+        return signal.getsignal(signal.SIGINT)
+
+
+def _without_loky_tracker_race(err: str) -> str:
+    """stderr without the lines of one known race of joblib's loky, not insim's: its resource
+    tracker (a process of its own) sometimes reports a semaphore of the interrupted worker
+    pool as leaked and then finds it already removed (FileNotFoundError), in about 1 of 70
+    interrupts with two workers here. Only that pair of warnings is taken out."""
+    lines = err.strip().splitlines()
+    out, i = [], 0
+    while i < len(lines):
+        if ("resource_tracker: There appear to be" in lines[i] and "leaked semlock" in lines[i]
+                or "resource_tracker: /loky-" in lines[i] and "FileNotFoundError" in lines[i]):
+            i += 2  # the warning and its source line
+            continue
+        out.append(lines[i])
+        i += 1
+    return "\n".join(out)
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])  # the runs in this process; in two workers
+def test_ctrl_c_prints_one_line_and_a_rerun_resumes_to_identical_tables(tmp_path, n_jobs):
+    args = [*TINY[:3], "seeds=16", *TINY[4:-1], f"n_jobs={n_jobs}"]
     out = tmp_path / "out"
     run = insim(*args, f"hydra.run.dir={out}", wait=False)
     # the reference run comes after the interrupt: run here meanwhile, it competed with the
@@ -438,7 +515,7 @@ def test_ctrl_c_prints_one_line_and_a_rerun_resumes_to_identical_tables(tmp_path
     run.send_signal(signal.SIGINT)  # computing: the first results are stored
     _, err = run.communicate(timeout=120)
     assert run.returncode == 130
-    assert err.strip() == MESSAGE_INTERRUPTED
+    assert _without_loky_tracker_race(err) == MESSAGE_INTERRUPTED
     stored = list((out / "runs").iterdir())
     assert 0 < len(stored) < 48 and all(storage.load_result(p) for p in stored)
     assert not (out / "runs.csv").exists()

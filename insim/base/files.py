@@ -5,7 +5,9 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
-from collections.abc import Callable
+import signal
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 TEMPORARY_SUFFIX = ".tmp"
@@ -17,7 +19,8 @@ def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
     (``.<name>.<random>.tmp``), then ``os.replace``, so a reader sees the old file or the
     new one, never part of one; the temporary file is gone afterwards whatever happened.
     It is created with mode 0666, which the kernel reduces by the umask as for any new
-    file (``tempfile.mkstemp`` would leave 0600)."""
+    file (``tempfile.mkstemp`` would leave 0600). A Ctrl-C during the write is raised once
+    the file is in place (:func:`interrupt_held`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     while True:
@@ -29,8 +32,30 @@ def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
             continue
     os.close(fd)
     try:
-        write(tmp)  # opens the existing file by name: its mode stays
-        os.replace(tmp, path)
+        with interrupt_held():
+            write(tmp)  # opens the existing file by name: its mode stays
+            os.replace(tmp, path)
     finally:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+
+
+@contextlib.contextmanager
+def interrupt_held() -> Iterator[None]:
+    """Hold a Ctrl-C (SIGINT) that comes during the block and raise it as
+    :class:`KeyboardInterrupt` when the block has ended. Raised inside, it could stop a
+    writer at any point: ``numpy.savez`` then fails closing its zip file and reports a
+    ``ValueError`` in place of the interrupt. Only in the main thread (the one signals go to)
+    and only while SIGINT has Python's default handler; anything else is left as it is."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield
+        return
+    held: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if held:
+        raise KeyboardInterrupt

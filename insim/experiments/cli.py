@@ -437,8 +437,10 @@ def launch(task: Callable, argv: list[str] | None = None, prog: str = "insim") -
 
     sys.argv = [prog] + argv
     with _interrupt_is_one_line():
-        _main()
-    montecarlo.stop_workers()  # at the end of the command, not of each job of a sweep
+        try:
+            _main()
+        finally:  # at the end of the command, not of each job of a sweep; after a Ctrl-C too
+            montecarlo.stop_workers()
 
 
 def _experiment(spec, cfg, out_dir: Path):
@@ -466,9 +468,27 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def command() -> NoReturn:
-    """Entry point of the ``insim`` console script: :func:`main`, then :func:`quick_exit`."""
-    main()
+    """Entry point of the ``insim`` console script: :func:`main`, then :func:`quick_exit`,
+    also when it stops early (an error: 2, Ctrl-C: 130, ``--help``: 0). After a Ctrl-C the
+    interrupted calls' objects are still alive (the exception holds their frames); at the
+    interpreter's teardown, the worker pool's semaphores among them would be released after
+    loky's resource tracker had been stopped, and it would report them as leaked."""
+    try:
+        main()
+    except SystemExit as e:
+        quick_exit(_status(e.code))
     quick_exit(0)
+
+
+def _status(code: object) -> int:
+    """The exit status of ``sys.exit(code)``, as the interpreter takes it (a message is
+    printed on stderr and gives 1)."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code
+    print(code, file=sys.stderr)
+    return 1
 
 
 def quick_exit(status: int) -> NoReturn:
@@ -479,10 +499,12 @@ def quick_exit(status: int) -> NoReturn:
     runs the exit handlers (logging's, multiprocessing's) and flushes again; a failed flush
     makes a zero status 120, as at the interpreter's own exit. The command's worker processes
     are stopped before (:func:`launch`). For the entry point of a command only (the process
-    ends), never for a library call."""
+    ends), never for a library call. A Ctrl-C from here on is ignored."""
     import atexit
+    import signal
     import threading
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # all is written: no traceback from here on
     for thread in threading.enumerate():
         if thread is not threading.current_thread() and not thread.daemon:
             thread.join()

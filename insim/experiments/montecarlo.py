@@ -26,6 +26,7 @@ import contextlib
 import importlib
 import os
 import threading
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
@@ -65,13 +66,15 @@ def _backend(spec: StudySpec):
 def _prefetch(modules: Iterable[str]) -> None:
     """Import ``modules`` of :mod:`insim.experiments` (the tables with pandas and
     ``scipy.stats``; the figures with matplotlib) in a background thread while the workers
-    compute, rather than after them."""
+    compute, rather than after them. Not a daemon thread: a process that ends early (Ctrl-C
+    in its first seconds) waits for the imports to finish, since the interpreter's teardown
+    under an import still running in a daemon thread can crash it (SIGSEGV)."""
     def imports():
         with contextlib.suppress(Exception):
             for name in modules:
                 importlib.import_module(f"{__package__}.{name}")
 
-    threading.Thread(target=imports, name="insim-imports", daemon=True).start()
+    threading.Thread(target=imports, name="insim-imports").start()
 
 
 def stop_workers() -> None:
@@ -153,20 +156,33 @@ def execute(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note,
     progress.compile_note(spec.progress)
     fps = {m: fingerprint(spec, m) for m in spec.models}
     tasks = [(run, models) for run, models in sorted(todo.items())]
-    if len(tasks) > 1 and spec.backend != "threading":
+    n_jobs = 1 if len(tasks) == 1 else spec.n_jobs
+    if n_jobs != 1 and spec.backend != "threading":  # else the runs hold this process's GIL
         _prefetch(prefetch)
     with _backend(spec) as backend:
-        n_jobs = 1 if len(tasks) == 1 else spec.n_jobs
         par = Parallel(n_jobs=n_jobs, backend=None if backend == "dask" else backend,
                        return_as="generator")
         gen = par(delayed(run_task)(spec, run, models, run < spec.figure_runs)
                   for run, models in tasks)
-        with progress.Progress(len(tasks), spec.name, "run", spec.progress) as bar:
-            for (run, _), result in zip(tasks, gen, strict=True):
-                for name, res in result.items():
-                    save_result(run_path(out_dir, name, run), res, fps[name])
-                bar.update(1)
+        try:
+            with progress.Progress(len(tasks), spec.name, "run", spec.progress) as bar:
+                for (run, _), result in zip(tasks, gen, strict=True):
+                    for name, res in result.items():
+                        save_result(run_path(out_dir, name, run), res, fps[name])
+                    bar.update(1)
+        finally:
+            close_quietly(gen)
     return len(tasks)
+
+
+def close_quietly(results: Iterator) -> None:
+    """Close a generator of joblib results (``return_as="generator"``): after a Ctrl-C or an
+    error it cancels the tasks still running, without joblib's warning that it did (the
+    console has said why the command stops); a generator run to its end has nothing to
+    cancel."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        results.close()  # type: ignore[attr-defined]
 
 
 def run_study(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note,

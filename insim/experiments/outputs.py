@@ -16,7 +16,6 @@ runner nor the tables' pandas: this module is where the three meet.
 
 from __future__ import annotations
 
-import warnings
 from functools import partial
 from pathlib import Path
 
@@ -115,8 +114,6 @@ def _draw_while_tabulating(spec: StudySpec, out_dir: Path, figures: Path,
         drawn = plots.draw(plots.study_figure_jobs(spec, t, figures), n)
         later.clear()
     finally:
-        with warnings.catch_warnings():  # after a Ctrl-C, joblib's note of the figures it drops
-            warnings.simplefilter("ignore", UserWarning)
-            drawing.close()  # a Ctrl-C: the processes stop the figures at once
+        montecarlo.close_quietly(drawing)  # a Ctrl-C: the processes stop the figures at once
     t["figures"] = drawn + plots.draw(later, n)  # those not taken while the others were drawn
     return t
