@@ -19,25 +19,25 @@ def atomic_write(path: Path, write: Callable[[Path], object]) -> None:
     (``.<name>.<random>.tmp``), then ``os.replace``, so a reader sees the old file or the
     new one, never part of one; the temporary file is gone afterwards whatever happened.
     It is created with mode 0666, which the kernel reduces by the umask as for any new
-    file (``tempfile.mkstemp`` would leave 0600). A Ctrl-C during the write is raised once
-    the file is in place (:func:`interrupt_held`)."""
+    file (``tempfile.mkstemp`` would leave 0600). A Ctrl-C meanwhile is raised once the
+    file is in place and the temporary one gone (:func:`interrupt_held`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    while True:
-        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}{TEMPORARY_SUFFIX}"
+    with interrupt_held():  # from the temporary file's creation to its removal
+        while True:
+            tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}{TEMPORARY_SUFFIX}"
+            try:
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+                break
+            except FileExistsError:
+                continue
+        os.close(fd)
         try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-            break
-        except FileExistsError:
-            continue
-    os.close(fd)
-    try:
-        with interrupt_held():
             write(tmp)  # opens the existing file by name: its mode stays
             os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
 
 
 @contextlib.contextmanager
