@@ -425,7 +425,17 @@ def test_an_unusable_run_directory_exits_2_before_any_work(tmp_path, case):
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
 
 
-def test_a_ctrl_c_while_a_result_is_written_comes_once_the_file_is_in_place(tmp_path, monkeypatch):
+@pytest.fixture
+def default_sigint():
+    """Python's own SIGINT handler for the test (something earlier in a full session, a dask
+    cluster's processes, can leave this process ignoring SIGINT)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_a_ctrl_c_while_a_result_is_written_comes_once_the_file_is_in_place(tmp_path, monkeypatch,
+                                                                            default_sigint):
     """Raised inside ``numpy.savez``, a KeyboardInterrupt could leave its zip file half
     closed and come out as a ValueError traceback (seen in CI): the write holds it."""
     savez = np.savez
@@ -458,7 +468,7 @@ def test_a_ctrl_c_while_the_workers_stop_is_one_line_too(tmp_path, monkeypatch, 
     assert (tmp_path / "out" / "summary.csv").is_file()
 
 
-def test_a_ctrl_c_is_held_only_in_the_main_thread_and_only_from_the_default_handler():
+def test_a_ctrl_c_is_held_only_in_the_main_thread_and_only_from_the_default_handler(default_sigint):
     import threading
 
     from insim.base.files import interrupt_held
