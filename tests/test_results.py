@@ -454,6 +454,26 @@ def test_a_ctrl_c_while_a_result_is_written_comes_once_the_file_is_in_place(tmp_
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
+def test_an_interrupted_study_cancels_its_tasks_without_joblibs_warning(tmp_path, monkeypatch):
+    """From Python too (the command ends without finalizing anything): the runs' generator
+    is closed where the interrupt passes, which cancels the tasks still running, and joblib's
+    note that it cancelled them is not shown."""
+    import gc
+    import warnings
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(montecarlo, "save_result", interrupted)
+    spec = cli.compose_spec([*TINY[:3], "seeds=8", *TINY[4:-1], "n_jobs=2"])
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        with pytest.raises(KeyboardInterrupt):
+            montecarlo.execute(spec, tmp_path / "out", note=None)
+        gc.collect()  # an unclosed generator would warn here
+    assert [str(w.message) for w in seen if "cancelled" in str(w.message)] == []
+
+
 def test_a_ctrl_c_while_the_workers_stop_is_one_line_too(tmp_path, monkeypatch, capsys):
     """The results and tables are written; a Ctrl-C as the command stops its workers gives
     the same line and status as one during the runs, not a traceback."""
