@@ -1,5 +1,5 @@
 # insim: one Monte Carlo experiment (default: the paper's three-model comparison).
-#   insim                                  # the default experiment (about 30-40 s on 2 cores, warm)
+#   insim                                  # the default experiment (about 20-35 s on 2 cores, warm)
 #   insim seeds=100 n_jobs=8               # larger
 #   insim experiment=consistency           # matched m15 consistency check
 #   insim -m imu=tactical,navigation gnss.rate_hz=1,10   # a sweep (Hydra multirun)
