@@ -170,6 +170,41 @@ def test_the_imports_run_beside_workers_only_and_the_process_waits_for_them(tmp_
     assert imports == ([] if n_jobs == 1 else [False])
 
 
+def test_the_workers_start_deaf_to_a_terminals_ctrl_c(tmp_path):
+    """A terminal's Ctrl-C goes to the whole process group: the workers start with SIGINT
+    blocked (a worker still importing printed its traceback beside the command's line), and
+    the command's own thread has it unblocked again."""
+    import signal
+
+    from joblib.externals.loky import reusable_executor
+
+    from insim.experiments import montecarlo
+
+    montecarlo.stop_workers()  # new workers, started by this study
+    spec = cli.compose_spec(TINY + ["figures=false", "n_jobs=2"])
+    montecarlo.execute(spec, tmp_path / "out", note=None)
+    pids = list(reusable_executor._executor._processes)
+    assert len(pids) == 2
+
+    def blocked(status: str) -> bool:
+        mask = next(line for line in status.splitlines() if line.startswith("SigBlk:"))
+        return bool(int(mask.split()[1], 16) & (1 << (signal.SIGINT - 1)))
+
+    assert all(blocked(Path(f"/proc/{pid}/status").read_text()) for pid in pids)
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    montecarlo.stop_workers()
+
+
+def test_a_ctrl_c_before_the_command_has_started_is_one_line_too():
+    """While the command still imports Hydra and numba (its first second)."""
+    code = ("from insim.experiments import cli\n"
+            "def main():\n    raise KeyboardInterrupt\n"
+            "cli.main = main\n"
+            "cli.command()\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert (r.returncode, r.stderr) == (130, cli.MESSAGE_INTERRUPTED + "\n")
+
+
 def test_the_workers_are_stopped_at_once_and_a_later_call_starts_new_ones():
     """:func:`montecarlo.stop_workers` (the end of the command) stops the idle loky workers
     that joblib keeps for reuse, rather than leaving the interpreter's exit to wait for them."""

@@ -273,14 +273,15 @@ def insim(*args, wait=True, umask=None, prefix=()):
               env={**os.environ, "HYDRA_FULL_ERROR": "0"},
               preexec_fn=(lambda: os.umask(umask)) if umask is not None else None)
     if not wait:
-        # the command gets Ctrl-C as a terminal would deliver it: a child inherits an ignored
-        # SIGINT (SIG_IGN survives exec), and something earlier in a full test session (a
-        # dask cluster's processes) can leave the test process ignoring it
+        # the command can get Ctrl-C as a terminal delivers it, to its whole process group
+        # (os.killpg: a session of its own), with SIGINT's default action: a child inherits
+        # an ignored SIGINT (SIG_IGN survives exec), and something earlier in a full test
+        # session (a dask cluster's processes) can leave the test process ignoring it
         def child():
             signal.signal(signal.SIGINT, signal.SIG_DFL)
             if umask is not None:
                 os.umask(umask)
-        return subprocess.Popen(cmd, **{**kw, "preexec_fn": child})
+        return subprocess.Popen(cmd, **{**kw, "preexec_fn": child}, start_new_session=True)
     return subprocess.run(cmd, timeout=600, **kw)
 
 
@@ -542,7 +543,8 @@ def test_ctrl_c_prints_one_line_and_a_rerun_resumes_to_identical_tables(tmp_path
     while not (out / "runs").is_dir() or not list((out / "runs").glob("*.npz")):
         assert time.time() - t0 < 120 and run.poll() is None, run.stderr.read()
         time.sleep(0.02)
-    run.send_signal(signal.SIGINT)  # computing: the first results are stored
+    os.killpg(run.pid, signal.SIGINT)  # computing: the first results are stored; to the
+    # command and its workers, as a terminal's Ctrl-C
     _, err = run.communicate(timeout=120)
     assert run.returncode == 130
     assert _without_loky_tracker_race(err) == MESSAGE_INTERRUPTED

@@ -46,7 +46,8 @@ def interrupt_held() -> Iterator[None]:
     :class:`KeyboardInterrupt` when the block has ended. Raised inside, it could stop a
     writer at any point: ``numpy.savez`` then fails closing its zip file and reports a
     ``ValueError`` in place of the interrupt. Only in the main thread (the one signals go to)
-    and only while SIGINT has Python's default handler; anything else is left as it is."""
+    and only while SIGINT has Python's default handler; anything else is left as it is. If
+    the block raises, its own exception goes on instead (the command stops either way)."""
     if (threading.current_thread() is not threading.main_thread()
             or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
         yield

@@ -74,6 +74,10 @@ def _run_dir_errors() -> Iterator[None]:
         error(str(e))
 
 
+MESSAGE_INTERRUPTED = "insim: interrupted: rerun the same command to resume"
+"""The one line of a Ctrl-C (exit 130)."""
+
+
 @contextlib.contextmanager
 def _interrupt_is_one_line() -> Iterator[None]:
     """Ctrl-C: one line on stderr and exit 130, not a traceback (stored results are intact:
@@ -81,7 +85,7 @@ def _interrupt_is_one_line() -> Iterator[None]:
     try:
         yield
     except KeyboardInterrupt:
-        print("insim: interrupted: rerun the same command to resume", file=sys.stderr)
+        print(MESSAGE_INTERRUPTED, file=sys.stderr)
         sys.exit(130)
 
 
@@ -469,14 +473,18 @@ def main(argv: list[str] | None = None) -> None:
 
 def command() -> NoReturn:
     """Entry point of the ``insim`` console script: :func:`main`, then :func:`quick_exit`,
-    also when it stops early (an error: 2, Ctrl-C: 130, ``--help``: 0). After a Ctrl-C the
-    interrupted calls' objects are still alive (the exception holds their frames); at the
-    interpreter's teardown, the worker pool's semaphores among them would be released after
-    loky's resource tracker had been stopped, and it would report them as leaked."""
+    also when it stops early (an error: 2, Ctrl-C: 130, ``--help``: 0), so no interpreter
+    teardown follows an interrupt (the interrupted calls' objects, which the exception keeps
+    alive, were released there after loky's resource tracker had been stopped, which then
+    reported the worker pool's semaphores as leaked; a rarer report of that kind remains,
+    loky's own race)."""
     try:
         main()
     except SystemExit as e:
         quick_exit(_status(e.code))
+    except KeyboardInterrupt:  # before the command's own scope: while it imports Hydra, numba
+        print(MESSAGE_INTERRUPTED, file=sys.stderr)
+        quick_exit(130)
     quick_exit(0)
 
 
@@ -495,9 +503,10 @@ def quick_exit(status: int) -> NoReturn:
     """End a command whose work is done and written, as the interpreter would but without
     its teardown of every module a study loaded (pandas, scipy, matplotlib, numba), which
     frees what the process is about to drop anyway: about 0.4 s of every command. It waits
-    for the threads still running (none but daemons, normally), flushes the standard streams,
-    runs the exit handlers (logging's, multiprocessing's) and flushes again; a failed flush
-    makes a zero status 120, as at the interpreter's own exit. The command's worker processes
+    for the threads still running but daemons and the imports thread (which has nothing to
+    finish; normally none is left), flushes the standard streams, runs the exit handlers
+    (logging's, multiprocessing's) and flushes again; a failed flush makes a zero status
+    120, as at the interpreter's own exit. The command's worker processes
     are stopped before (:func:`launch`). For the entry point of a command only (the process
     ends), never for a library call. A Ctrl-C from here on is ignored."""
     import atexit
@@ -505,8 +514,11 @@ def quick_exit(status: int) -> NoReturn:
     import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # all is written: no traceback from here on
+    from .montecarlo import IMPORTS_THREAD  # no work of its own: not waited for
+
     for thread in threading.enumerate():
-        if thread is not threading.current_thread() and not thread.daemon:
+        if (thread is not threading.current_thread() and not thread.daemon
+                and thread.name != IMPORTS_THREAD):
             thread.join()
     failed = False
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import os
+import signal
 import threading
 import warnings
 from collections.abc import Callable, Iterable, Iterator
@@ -63,6 +64,10 @@ def _backend(spec: StudySpec):
             cluster.close()
 
 
+IMPORTS_THREAD = "insim-imports"
+"""Name of the thread of :func:`_prefetch` (which has nothing to finish at a quick exit)."""
+
+
 def _prefetch(modules: Iterable[str]) -> None:
     """Import ``modules`` of :mod:`insim.experiments` (the tables with pandas and
     ``scipy.stats``; the figures with matplotlib) in a background thread while the workers
@@ -74,7 +79,25 @@ def _prefetch(modules: Iterable[str]) -> None:
             for name in modules:
                 importlib.import_module(f"{__package__}.{name}")
 
-    threading.Thread(target=imports, name="insim-imports").start()
+    threading.Thread(target=imports, name=IMPORTS_THREAD).start()
+
+
+@contextlib.contextmanager
+def _sigint_blocked(block: bool = True) -> Iterator[None]:
+    """SIGINT blocked in this thread while worker processes start: they inherit the mask
+    across fork and exec, and so do loky's threads started meanwhile, which start any later
+    worker. A terminal's Ctrl-C goes to the whole process group; a worker still importing
+    its modules printed its traceback beside the command's one line. The command still gets
+    it, through another thread or as soon as the block ends. POSIX only; elsewhere nothing
+    changes."""
+    if not (block and hasattr(signal, "pthread_sigmask")):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def stop_workers() -> None:
@@ -162,8 +185,9 @@ def execute(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note,
     with _backend(spec) as backend:
         par = Parallel(n_jobs=n_jobs, backend=None if backend == "dask" else backend,
                        return_as="generator")
-        gen = par(delayed(run_task)(spec, run, models, run < spec.figure_runs)
-                  for run, models in tasks)
+        with _sigint_blocked(n_jobs != 1):  # joblib starts the workers before it returns
+            gen = par(delayed(run_task)(spec, run, models, run < spec.figure_runs)
+                      for run, models in tasks)
         try:
             with progress.Progress(len(tasks), spec.name, "run", spec.progress) as bar:
                 for (run, _), result in zip(tasks, gen, strict=True):
