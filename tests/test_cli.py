@@ -173,26 +173,23 @@ def test_the_imports_run_beside_workers_only_and_the_process_waits_for_them(tmp_
 def test_the_workers_start_deaf_to_a_terminals_ctrl_c(tmp_path):
     """A terminal's Ctrl-C goes to the whole process group: the workers start with SIGINT
     blocked (a worker still importing printed its traceback beside the command's line), and
-    the command's own thread has it unblocked again."""
-    import signal
-
-    from joblib.externals.loky import reusable_executor
-
-    from insim.experiments import montecarlo
-
-    montecarlo.stop_workers()  # new workers, started by this study
-    spec = cli.compose_spec(TINY + ["figures=false", "n_jobs=2"])
-    montecarlo.execute(spec, tmp_path / "out", note=None)
-    pids = list(reusable_executor._executor._processes)
-    assert len(pids) == 2
-
-    def blocked(status: str) -> bool:
-        mask = next(line for line in status.splitlines() if line.startswith("SigBlk:"))
-        return bool(int(mask.split()[1], 16) & (1 << (signal.SIGINT - 1)))
-
-    assert all(blocked(Path(f"/proc/{pid}/status").read_text()) for pid in pids)
-    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())
-    montecarlo.stop_workers()
+    the command's own thread has it unblocked again. In a fresh process, where the first
+    workers also start multiprocessing's resource tracker (whose start unblocks SIGINT)."""
+    code = ("import signal, sys\n"
+            "from pathlib import Path\n"
+            "from joblib.externals.loky import reusable_executor\n"
+            "from insim.experiments import cli, montecarlo\n"
+            f"spec = cli.compose_spec({TINY + ['figures=false', 'n_jobs=2']!r})\n"
+            "montecarlo.execute(spec, Path('out'), note=None)\n"
+            "for pid in reusable_executor._executor._processes:\n"
+            "    status = Path(f'/proc/{pid}/status').read_text().splitlines()\n"
+            "    mask = int(next(l for l in status if l.startswith('SigBlk:')).split()[1], 16)\n"
+            "    print(bool(mask & (1 << (signal.SIGINT - 1))))\n"
+            "print(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, set()))\n"
+            "montecarlo.stop_workers()\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=300)
+    assert r.stdout.split() == ["True", "True", "False"], r.stdout + r.stderr
 
 
 def test_a_ctrl_c_before_the_command_has_started_is_one_line_too():

@@ -93,6 +93,11 @@ def _sigint_blocked(block: bool = True) -> Iterator[None]:
     if not (block and hasattr(signal, "pthread_sigmask")):
         yield
         return
+    from multiprocessing import resource_tracker
+
+    # loky starts multiprocessing's resource tracker with the first workers, and its start
+    # unblocks SIGINT and SIGTERM in the calling thread (SIG_UNBLOCK, not the previous mask)
+    resource_tracker.ensure_running()
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
