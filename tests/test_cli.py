@@ -109,6 +109,12 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, args, key)
     assert not out.exists() and not (tmp_path / "outputs").exists()
 
 
+def _fresh_python(code: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``code`` run by a new Python process in ``cwd`` (its output captured)."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+
+
 def test_a_bad_value_stops_before_pandas_or_scipy_stats_are_loaded(tmp_path):
     """What the command loads before it validates is only what validating needs (the tables'
     pandas and scipy.stats come with the tables): the one-line error of a bad value is quick."""
@@ -118,8 +124,7 @@ def test_a_bad_value_stops_before_pandas_or_scipy_stats_are_loaded(tmp_path):
             "    cli.main(['gnss.sd_n_m=inf', 'hydra.run.dir=never'])\n"
             "except SystemExit as e:\n"
             "    print(e.code, 'pandas' in sys.modules, 'scipy.stats' in sys.modules)\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
-                       timeout=300)
+    r = _fresh_python(code, tmp_path)
     assert r.stdout.split() == ["2", "False", "False"], r.stdout + r.stderr
     assert "`gnss.sd_n_m`: must be finite and positive" in r.stderr
     assert not (tmp_path / "never").exists()
@@ -140,8 +145,7 @@ def test_the_runs_start_before_the_tables_libraries_are_imported(tmp_path):
             f"montecarlo.run_study(cli.compose_spec({TINY + ['figures=false', 'n_jobs=1']!r}), 'out',"
             " note=None)\n"
             "print(seen, 'insim.experiments.tabulate' in sys.modules)\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
-                       timeout=300)
+    r = _fresh_python(code, tmp_path)
     assert r.stdout.split() == ["[False]", "True"], r.stdout + r.stderr
     assert (tmp_path / "out" / "summary.csv").is_file()
 
@@ -187,8 +191,7 @@ def test_the_workers_start_deaf_to_a_terminals_ctrl_c(tmp_path):
             "    print(bool(mask & (1 << (signal.SIGINT - 1))))\n"
             "print(signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, set()))\n"
             "montecarlo.stop_workers()\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
-                       timeout=300)
+    r = _fresh_python(code, tmp_path)
     assert r.stdout.split() == ["True", "True", "False"], r.stdout + r.stderr
 
 
