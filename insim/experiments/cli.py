@@ -529,15 +529,21 @@ def prevalidate(argv: list[str]):
     multirun (every job validated) and for the commands that run nothing (``--help``,
     ``--cfg``, ``--info``, ``--version``).
     """
+    return _prevalidated(argv)[0]
+
+
+def _prevalidated(argv: list[str]):
+    """:func:`prevalidate`, and the run directory of a single run when it is known before
+    Hydra makes it (:func:`_run_dir`), else None."""
     from . import config
 
     args = parser().parse_args(argv)
     if args.help or args.hydra_help or args.cfg or args.info or args.version:
-        return None
+        return None, None
     if args.shell_completion:
         if not any(o.split("=")[0] in ("install", "uninstall", "query") for o in args.overrides):
             error("`--shell-completion`: give install=bash (or zsh, fish), or uninstall=bash")
-        return None
+        return None, None
     if args.experimental_rerun is not None:
         error("`--experimental-rerun`: not supported by insim (it loads a pickled configuration)")
     for flag, value in (("--config-path", args.config_path), ("--config-name", args.config_name)):
@@ -551,7 +557,7 @@ def prevalidate(argv: list[str]):
             if not args.multirun:
                 cfg = _compose(overrides)  # a sweep without -m: Hydra's own one line
                 if str(cfg.hydra.mode) != "RunMode.MULTIRUN" and str(cfg.hydra.mode) != "MULTIRUN":
-                    return spec_of(cfg)
+                    return spec_of(cfg), _run_dir(cfg)
             master = _compose(fixed, multirun=True)
             check_hydra(master)
             hydra_part = [s for s, o in zip(overrides, parsed, strict=True) if o.is_hydra_override()]
@@ -564,31 +570,27 @@ def prevalidate(argv: list[str]):
                     varied = [o for o in job if o.partition("=")[0].lstrip("+~") in swept]
                     raise config.ConfigError(f"sweep job {i + 1} of {len(jobs)} ({' '.join(varied)}): {e}"
                                              ) from None
-            return None
+            return None, None
     except config.ConfigError as e:
         error(str(e))
 
 
-def _run_dir(argv: list[str]) -> Path | None:
-    """The run directory of a single run when it is known before Hydra makes it (not one
-    named by the time, ``${now:...}``, which Hydra creates new), resolved as Hydra will."""
-    from hydra.core.hydra_config import HydraConfig
+def _run_dir(cfg) -> Path | None:
+    """The run directory of a composed single run when it is known before Hydra makes it
+    (not one named by the time, ``${now:...}``, which Hydra creates new), resolved as Hydra
+    will."""
     from omegaconf import OmegaConf
 
     from .config import describe, fail
 
-    args = parser().parse_args(argv)
-    with _composing():
-        cfg = _compose(_with_config_dir(list(args.overrides), _config_dir(args.config_dir)))
-        node = OmegaConf.to_container(cfg.hydra.run, resolve=False)
-        raw = str(node.get("dir")) if isinstance(node, dict) else ""
-        if "${now:" in raw:
-            return None
-        try:
-            HydraConfig.instance().set_config(cfg)
-            return Path(str(cfg.hydra.run.dir))
-        except Exception as e:
-            fail("hydra.run.dir", describe(e))
+    node = OmegaConf.to_container(cfg.hydra.run, resolve=False)
+    raw = str(node.get("dir")) if isinstance(node, dict) else ""
+    if "${now:" in raw:
+        return None
+    try:
+        return Path(str(cfg.hydra.run.dir))
+    except Exception as e:
+        fail("hydra.run.dir", describe(e))
 
 
 def launch(task: Callable, argv: list[str] | None = None, prog: str = "insim") -> None:
@@ -602,11 +604,9 @@ def launch(task: Callable, argv: list[str] | None = None, prog: str = "insim") -
 
     argv = list(sys.argv[1:] if argv is None else argv)
     with one_line_errors():
-        spec = prevalidate(argv)
-        if spec is not None:
-            out_dir = _run_dir(argv)
-            if out_dir is not None:
-                montecarlo.claim_run_dir(out_dir, spec)
+        spec, out_dir = _prevalidated(argv)
+        if spec is not None and out_dir is not None:
+            montecarlo.claim_run_dir(out_dir, spec)
 
     @hydra.main(config_path=f"pkg://{CONFIG_MODULE}", config_name=CONFIG_NAME, version_base="1.3")
     def _main(cfg):
