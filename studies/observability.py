@@ -57,7 +57,6 @@ STRIP_S = 60.0
 N_SMALLEST = 4
 """Singular values and directions listed per segment and model in ``segment_rank.md``."""
 AXIS_COLORS = ("#1f77b4", "#d62728", "#2ca02c")
-TURN_COLOR = "0.9"
 
 
 # -- computation ---------------------------------------------------------------------------
@@ -87,7 +86,6 @@ def choose_segments(phases, after_s: float, strip_s: float = STRIP_S) -> dict[st
 
 def analyse(spec, progress=print) -> dict:
     """Everything the study writes, as data."""
-    t_start = time.perf_counter()
     sc = _scenario(spec)
     m = sc.measurements
     out: dict = {"models": {}, "timing": {}}
@@ -99,9 +97,8 @@ def analyse(spec, progress=print) -> dict:
         cor = obs.correlations(sol)
         sums = {}
         if model.has("gyro_bias", "random_walk") and model.has("gyro_bias", "gauss_markov"):
-            for a in obs.AXES:
-                sums[a] = obs.combination_observability(sol, una, {f"gyro RW {a}": 1.0,
-                                                                    f"gyro GM {a}": 1.0})
+            sums = {a: obs.combination_observability(sol, una, {f"gyro RW {a}": 1.0, f"gyro GM {a}": 1.0})
+                    for a in obs.AXES}
         out["models"][name] = dict(solution=sol, doo=doo, correlations=cor, gyro_sum=sums)
         out["timing"][name] = time.perf_counter() - t0
         progress(f"observability: {name}: aided and unaided runs in {out['timing'][name]:.1f} s"
@@ -112,15 +109,11 @@ def analyse(spec, progress=print) -> dict:
     out["phases"], out["segments"] = phases, segments
     t0 = time.perf_counter()
     for d in out["models"].values():
-        d["segments"] = {}
-        for label, (s0, s1) in segments.items():
-            tv = obs.segment_observability(d["solution"], m, s0, s1, label, "tv",
-                                           cov_every=spec.cov_every)
-            som = obs.segment_observability(d["solution"], m, s0, s1, label, "som",
-                                            cov_every=spec.cov_every)
-            d["segments"][label] = (tv, som)
+        d["segments"] = {label: tuple(obs.segment_observability(d["solution"], m, s0, s1, label, kind,
+                                                                cov_every=spec.cov_every)
+                                      for kind in ("tv", "som"))
+                         for label, (s0, s1) in segments.items()}
     out["timing"]["segments"] = time.perf_counter() - t0
-    out["timing"]["total"] = time.perf_counter() - t_start
     return out
 
 
@@ -130,8 +123,7 @@ def segment_table(res: dict) -> pd.DataFrame:
     for label in res["segments"]:
         for name, d in res["models"].items():
             tv, som = d["segments"][label]
-            k = max(tv.deficiency, N_SMALLEST)
-            least = tv.least_observable(k)
+            least = tv.least_observable(max(tv.deficiency, N_SMALLEST))
             rows.append(dict(
                 segment=label, t0_s=round(tv.t0, 1), t1_s=round(tv.t1, 1), model=name,
                 rank=tv.rank, n_states=tv.n_states, deficiency=tv.deficiency,
@@ -151,9 +143,8 @@ def segment_markdown(res: dict, df: pd.DataFrame) -> str:
              "than 0.5 % in sd counts as unobservable there). rank_som: the stripped "
              "observability matrix (Goshen-Meskin & Bar-Itzhack 1992) at the same threshold; "
              "numerical_rank: the exact-arithmetic rank (numpy tolerance).\n"]
-    short = df[["segment", "t0_s", "t1_s", "model", "rank", "n_states", "deficiency", "rank_som",
-                "numerical_rank"]].copy()
-    lines.append(report.markdown(short))
+    lines.append(report.markdown(df[["segment", "t0_s", "t1_s", "model", "rank", "n_states", "deficiency",
+                                     "rank_som", "numerical_rank"]]))
     lines.append(f"\n## Least observable directions (the {N_SMALLEST} smallest singular values, "
                  "or all below the threshold; weights in prior-sd units)\n")
     for label in res["segments"]:
@@ -173,8 +164,8 @@ def segment_markdown(res: dict, df: pd.DataFrame) -> str:
 def observability_table(res: dict, skip_s: float) -> pd.DataFrame:
     rows = []
     for name, d in res["models"].items():
-        rows += d["doo"].table(skip_s)
         doo = d["doo"]
+        rows += doo.table(skip_s)
         for a, (t, r) in d["gyro_sum"].items():
             k = t >= doo.time[0] + skip_s
             rows.append(dict(model=name, state=f"gyro RW+GM {a}", group="gyro RW+GM", axis=a,
@@ -197,22 +188,20 @@ def correlation_table(res: dict, skip_s: float) -> pd.DataFrame:
 
 
 # -- figures -------------------------------------------------------------------------------
-def _figure(nrows=1, ncols=1, height=2.2, width=7.0, sharex=True):
-    """A figure in the style of :mod:`insim.experiments.plots` (object API, no pyplot)."""
-    return plots.figure_grid(nrows, ncols, height, width, sharex)
-
-
 def _shade(ax, turns, label=False):
     for i, (a, b) in enumerate(turns):
-        ax.axvspan(a, b, color=TURN_COLOR, zorder=0, lw=0, label="turn" if label and i == 0 else None)
+        ax.axvspan(a, b, color="0.9", zorder=0, lw=0, label="turn" if label and i == 0 else None)
+
+
+def _color(i: int) -> str:
+    """The palette colour of the ``i``-th model."""
+    return plots.MODEL_COLORS[i % len(plots.MODEL_COLORS)]
 
 
 def doo_figure(d: dict, turns, model: str):
     doo = d["doo"]
     groups = doo.groups
-    ncols = 3
-    nrows = int(np.ceil(len(groups) / ncols))
-    fig, axes = _figure(nrows, ncols, height=1.9, width=10.0)
+    fig, axes = plots.figure_grid(int(np.ceil(len(groups) / 3)), 3, height=1.9, width=10.0)
     sel = d["solution"].epoch  # the 1 Hz epoch records: enough for a figure, and fast
     t, r = doo.time[sel], doo.ratio[sel]
     for k, (label, sl) in enumerate(groups):
@@ -238,26 +227,21 @@ def doo_figure(d: dict, turns, model: str):
 
 
 def gyro_doo_figure(res: dict, turns):
-    fig, axes = _figure(3, 1, height=2.0, width=8.0)
-    styles = ["-", "--", ":", "-."]
+    fig, axes = plots.figure_grid(3, 1, height=2.0, width=8.0)
     for j, a in enumerate(obs.AXES):
         ax = axes[j, 0]
         _shade(ax, turns, label=j == 0)
-        c = 0
         for mi, (name, d) in enumerate(res["models"].items()):
             doo = d["doo"]
             sel = d["solution"].epoch
             for label, sl in doo.groups:
                 if not label.startswith("gyro ") or "scale" in label:
                     continue
-                ax.plot(doo.time[sel], doo.ratio[sel, sl.start + j], lw=0.8,
-                        color=plots.MODEL_COLORS[mi % len(plots.MODEL_COLORS)],
-                        ls=styles[0 if "RW" in label else 1], label=f"{name} {label}")
-                c += 1
+                ax.plot(doo.time[sel], doo.ratio[sel, sl.start + j], lw=0.8, color=_color(mi),
+                        ls="-" if "RW" in label else "--", label=f"{name} {label}")
             if a in d["gyro_sum"]:
                 t, r = d["gyro_sum"][a]
-                ax.plot(t, r, lw=1.0, color=plots.MODEL_COLORS[mi % len(plots.MODEL_COLORS)],
-                        ls=styles[2], label=f"{name} gyro RW+GM")
+                ax.plot(t, r, lw=1.0, color=_color(mi), ls=":", label=f"{name} gyro RW+GM")
         ax.set_ylim(0, 1.05)
         ax.set_ylabel(f"{a}: sigma / unaided")
         ax.legend(fontsize=6, ncol=3, loc="lower left")
@@ -271,50 +255,40 @@ def gyro_rw_gm_figure(d: dict, turns, model: str, segments: dict):
     sol = d["solution"]
     doo = d["doo"]
     names = doo.names
-    fig, axes = _figure(3, 1, height=2.2, width=8.0)
+    pair = [c.pairs.index((f"gyro RW {a}", f"gyro GM {a}")) for a in obs.AXES]
+    fig, axes = plots.figure_grid(3, 1, height=2.2, width=8.0)
     ax = axes[0, 0]
     _shade(ax, turns, label=True)
     for j, a in enumerate(obs.AXES):
-        k = c.pairs.index((f"gyro RW {a}", f"gyro GM {a}"))
-        ax.plot(c.time, c.rho[:, k], lw=0.8, color=AXIS_COLORS[j], label=f"{a}")
+        ax.plot(c.time, c.rho[:, pair[j]], lw=0.8, color=AXIS_COLORS[j], label=f"{a}")
     ax.set_ylim(-1.05, 1.05)
     ax.set_ylabel("corr(RW, GM)")
     ax.legend(fontsize=7, ncol=4)
     ax.set_title("correlation of the random-walk and Gauss-Markov gyro drift states", fontsize=9)
-    ax = axes[1, 0]
+    sd_ax, ax = axes[1, 0], axes[2, 0]
+    _shade(sd_ax, turns)
     _shade(ax, turns)
-    rows = sol.epoch_rows[:len(c.time)]
+    rows, sel = sol.epoch_rows[:len(c.time)], sol.epoch
     for j, a in enumerate(obs.AXES):
-        irw, igm = names.index(f"gyro RW {a}"), names.index(f"gyro GM {a}")
-        ax.plot(c.time, np.sqrt(sol.var[rows, irw]) / units.DEG_PER_H, lw=0.8, color=AXIS_COLORS[j],
-                label=f"RW {a}")
-        ax.plot(c.time, np.sqrt(sol.var[rows, igm]) / units.DEG_PER_H, lw=0.8, ls="--",
-                color=AXIS_COLORS[j], label=f"GM {a}")
-        k = c.pairs.index((f"gyro RW {a}", f"gyro GM {a}"))
-        ax.plot(c.time, c.sigma_sum[:, k] / units.DEG_PER_H, lw=1.0, ls=":", color=AXIS_COLORS[j],
-                label=f"RW+GM {a}")
-    ax.set_ylabel("sd [deg/h]")
-    ax.legend(fontsize=6, ncol=3)
-    ax.set_title("filter sd of each state and of their sum (the drift the measurements see)",
-                 fontsize=9)
-    ax = axes[2, 0]
-    _shade(ax, turns)
-    sel = sol.epoch
-    for j, a in enumerate(obs.AXES):
-        igm = names.index(f"gyro GM {a}")
-        ax.plot(doo.time[sel], doo.ratio[sel, igm], lw=0.8, ls="--", color=AXIS_COLORS[j],
-                label=f"GM {a}")
-        irw = names.index(f"gyro RW {a}")
-        ax.plot(doo.time[sel], doo.ratio[sel, irw], lw=0.8, color=AXIS_COLORS[j], label=f"RW {a}")
-        if a in d["gyro_sum"]:
-            t, r = d["gyro_sum"][a]
-            ax.plot(t, r, lw=1.0, ls=":", color=AXIS_COLORS[j], label=f"RW+GM {a}")
+        irw, igm, color = names.index(f"gyro RW {a}"), names.index(f"gyro GM {a}"), AXIS_COLORS[j]
+        sd_ax.plot(c.time, np.sqrt(sol.var[rows, irw]) / units.DEG_PER_H, lw=0.8, color=color,
+                   label=f"RW {a}")
+        sd_ax.plot(c.time, np.sqrt(sol.var[rows, igm]) / units.DEG_PER_H, lw=0.8, ls="--", color=color,
+                   label=f"GM {a}")
+        sd_ax.plot(c.time, c.sigma_sum[:, pair[j]] / units.DEG_PER_H, lw=1.0, ls=":", color=color,
+                   label=f"RW+GM {a}")
+        ax.plot(doo.time[sel], doo.ratio[sel, igm], lw=0.8, ls="--", color=color, label=f"GM {a}")
+        ax.plot(doo.time[sel], doo.ratio[sel, irw], lw=0.8, color=color, label=f"RW {a}")
+        ax.plot(*d["gyro_sum"][a], lw=1.0, ls=":", color=color, label=f"RW+GM {a}")
+    sd_ax.set_ylabel("sd [deg/h]")
+    sd_ax.legend(fontsize=6, ncol=3)
+    sd_ax.set_title("filter sd of each state and of their sum (the drift the measurements see)",
+                    fontsize=9)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("sigma / unaided")
     ax.set_xlabel("time [s]")
     ax.legend(fontsize=6, ncol=3)
-    seg_txt = "; ".join(
-        f"{lab}: {_gm_direction(d['segments'][lab][0])}" for lab in segments)
+    seg_txt = "; ".join(f"{lab}: {_gm_direction(d['segments'][lab][0])}" for lab in segments)
     ax.set_title("degree of observability; smallest singular value with a GM - RW direction: "
                  + seg_txt, fontsize=7)
     fig.suptitle(f"{model}: the Gauss-Markov gyro states are not separable from the random-walk ones",
@@ -335,7 +309,7 @@ def scale_bias_figure(res: dict, turns):
               if any("scale" in a for a, _ in d["correlations"].pairs)]
     if not models:
         return None
-    fig, axes = _figure(2, len(models), height=2.2, width=4.0 * len(models), sharex=True)
+    fig, axes = plots.figure_grid(2, len(models), height=2.2, width=4.0 * len(models))
     for col, (name, d) in enumerate(models):
         c = d["correlations"]
         for row, sensor in enumerate(("gyro", "accel")):
@@ -354,19 +328,16 @@ def scale_bias_figure(res: dict, turns):
 
 def singular_value_figure(res: dict):
     labels = list(res["segments"])
-    fig, axes = _figure(1, len(labels), height=3.2, width=4.0 * len(labels), sharex=False)
+    fig, axes = plots.figure_grid(1, len(labels), height=3.2, width=4.0 * len(labels), sharex=False)
     for k, label in enumerate(labels):
         ax = axes[0, k]
-        ranks = []
         for mi, (name, d) in enumerate(res["models"].items()):
             tv = d["segments"][label][0]
             s = np.where(tv.singular_values > 0, tv.singular_values, np.nan)
-            ax.semilogy(np.arange(1, len(s) + 1), s, "o-", ms=3, lw=0.8,
-                        color=plots.MODEL_COLORS[mi % len(plots.MODEL_COLORS)],
+            ax.semilogy(np.arange(1, len(s) + 1), s, "o-", ms=3, lw=0.8, color=_color(mi),
                         label=f"{name}: rank {tv.rank}/{tv.n_states}")
-            ranks.append(tv)
         ax.axhline(obs.RANK_TOL, color="k", lw=0.8, ls="--", label=f"threshold {obs.RANK_TOL:g}")
-        tv = ranks[0]
+        tv = next(iter(res["models"].values()))["segments"][label][0]
         ax.set_title(f"{label} ({tv.t0:.0f}-{tv.t1:.0f} s)", fontsize=9)
         ax.set_xlabel("index")
         ax.legend(fontsize=7)
@@ -375,27 +346,27 @@ def singular_value_figure(res: dict):
     return fig
 
 
-def write_figures(res: dict, fig_dir: Path) -> list[Path]:
+def write_figures(res: dict, fig_dir: Path) -> None:
+    """Every figure of the study into ``fig_dir`` (``scale_bias`` only with scale factors)."""
     turns = obs.turn_intervals(res["phases"])
-    paths = []
-
-    def save(fig, name):
-        if fig is not None:
-            plots.save(fig, fig_dir / name)
-            paths.append(fig_dir / f"{name}.png")
-
     for name, d in res["models"].items():
-        save(doo_figure(d, turns, name), f"doo_{name}")
+        plots.save(doo_figure(d, turns, name), fig_dir / f"doo_{name}")
         if d["gyro_sum"]:
-            save(gyro_rw_gm_figure(d, turns, name, res["segments"]), f"gyro_rw_gm_{name}")
-    save(gyro_doo_figure(res, turns), "doo_gyro")
-    save(scale_bias_figure(res, turns), "scale_bias")
-    save(singular_value_figure(res), "singular_values")
-    return paths
+            plots.save(gyro_rw_gm_figure(d, turns, name, res["segments"]), fig_dir / f"gyro_rw_gm_{name}")
+    plots.save(gyro_doo_figure(res, turns), fig_dir / "doo_gyro")
+    if (fig := scale_bias_figure(res, turns)) is not None:
+        plots.save(fig, fig_dir / "scale_bias")
+    plots.save(singular_value_figure(res), fig_dir / "singular_values")
 
 
 # -- the task ------------------------------------------------------------------------------
-def summary(res: dict, seg: pd.DataFrame, cor: pd.DataFrame, doo: pd.DataFrame, out_dir: Path) -> str:
+def _finals(doo: pd.DataFrame, group: str) -> str:
+    """``axis final`` of every state of ``group`` in ``doo``, comma-separated."""
+    return ", ".join(f"{r.axis} {r.doo_final:.2f}" for r in doo[doo.group == group].itertuples())
+
+
+def summary(res: dict, cor: pd.DataFrame, doo: pd.DataFrame, out_dir: Path) -> str:
+    """The console summary: segments, their ranks, and the gyro drift states of every model."""
     lines = [f"observability: run 0, {len(res['models'])} models, segments "
              + ", ".join(f"{k} {a:.0f}-{b:.0f} s" for k, (a, b) in res["segments"].items())]
     lines.append(f"segment ranks (threshold {obs.RANK_TOL:g}):")
@@ -407,17 +378,12 @@ def summary(res: dict, seg: pd.DataFrame, cor: pd.DataFrame, doo: pd.DataFrame, 
             parts.append(f"{name} {tv.rank}/{tv.n_states}"
                          + (f" [least: {least[0][1]}, {least[0][0]:.1g}]" if least else ""))
         lines.append(f"  {label:10s} " + "; ".join(parts))
-    gm = doo[doo.group == "gyro GM"]
-    for name in gm.model.unique():
-        g = gm[gm.model == name]
+    for name in doo.model[doo.group == "gyro GM"].unique():
+        d = doo[doo.model == name]
         lines.append(f"{name}: degree of observability of the GM gyro states (final): "
-                     + ", ".join(f"{r.axis} {r.doo_final:.2f}" for r in g.itertuples()))
-        rw = doo[(doo.model == name) & (doo.group == "gyro RW")]
-        lines.append(f"{name}: of the RW gyro states: "
-                     + ", ".join(f"{r.axis} {r.doo_final:.2f}" for r in rw.itertuples())
-                     + "; of RW+GM: " + ", ".join(
-                         f"{r.axis} {r.doo_final:.2f}"
-                         for r in doo[(doo.model == name) & (doo.group == "gyro RW+GM")].itertuples()))
+                     + _finals(d, "gyro GM"))
+        lines.append(f"{name}: of the RW gyro states: {_finals(d, 'gyro RW')}; "
+                     f"of RW+GM: {_finals(d, 'gyro RW+GM')}")
         c = cor[(cor.model == name) & cor.state_b.str.startswith("gyro GM")]
         lines.append(f"{name}: corr(RW, GM) at the end: "
                      + ", ".join(f"{r.state_a[-1]} {r.rho_final:+.2f}" for r in c.itertuples())
@@ -432,8 +398,6 @@ def task(spec, cfg, out_dir: Path) -> None:
         cli.error("observability: `kind` must be montecarlo or replay, got export")
     t0 = time.perf_counter()
     res = analyse(spec, progress=lambda s: print(s, file=sys.stderr) if spec.progress else None)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     seg = segment_table(res)
     storage.write_csv(seg, out_dir / "segment_rank.csv")
     (out_dir / "segment_rank.md").write_text(segment_markdown(res, seg))
@@ -444,7 +408,7 @@ def task(spec, cfg, out_dir: Path) -> None:
     if spec.figures:
         write_figures(res, out_dir / "figures")
     res["timing"]["total"] = time.perf_counter() - t0
-    print(summary(res, seg, cor, doo, out_dir))
+    print(summary(res, cor, doo, out_dir))
 
 
 def main(argv=None):

@@ -4,12 +4,9 @@ Sun et al. (2008, ISPRS Archives XXXVII-B5) find the 15-state model no better th
 12-state one and suspect badly chosen Gauss-Markov parameters. This study sweeps the
 filter's tuning against a fixed truth, and the truth's Markov share with a matched tuning:
 
-``gm_sd``
-    m15 tuned with the gyro Gauss-Markov sigma ``factor`` x the truth's
-    (``tuning.gyro.gm_sd_deg_per_h``), against the matched m12;
-``gm_tau``
-    m15 tuned with the gyro Gauss-Markov correlation time ``factor`` x the truth's
-    (``tuning.gyro.gm_tau_s``), against the matched m12;
+``gm_sd``, ``gm_tau``
+    m15 tuned with the gyro Gauss-Markov sigma (``tuning.gyro.gm_sd_deg_per_h``), or
+    correlation time (``tuning.gyro.gm_tau_s``), ``factor`` x the truth's, against the matched m12;
 ``rw``
     m12 tuned with ``factor`` x its gyro random-walk strength, against the matched m15.
     m12 has no Markov state, so its random walk carries the truth's random walk and its
@@ -57,6 +54,7 @@ Writes into its run directory (``outputs/sensitivity/<time>`` unless ``hydra.run
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -160,10 +158,9 @@ def plan(spec, sweeps, factors, truth_factors) -> dict[str, dict]:
 
 def run_points(base, command: list[str], points: dict, out_dir: Path, progress=print) -> dict:
     """Run every point, the study ``base`` with the point's keys (:func:`insim.experiments.
-    compose.derive`), into ``out_dir/points/<label>`` (resumable: each is an insim run
-    directory, whose ``overrides.txt`` is the ``insim`` command that reproduces it from the
-    study's ``command`` line); returns label -> ``runs``, ``nees``, ``spec``, ``computed``
-    (runs that were not stored yet) and ``seconds``."""
+    compose.derive`), into the resumable insim run directory ``out_dir/points/<label>``, with
+    the ``insim`` command that reproduces it from the study's ``command`` in ``overrides.txt``;
+    returns label -> ``runs``, ``nees``, ``spec``, ``computed`` (runs not stored yet), ``seconds``."""
     out = {}
     for label, p in points.items():
         t0 = time.perf_counter()
@@ -192,16 +189,21 @@ def _kept(runs: pd.DataFrame, exclude_inconsistent: bool) -> pd.DataFrame:
     return runs[keep.to_numpy()]
 
 
+def _sources(points: dict, label: str) -> dict[str, str]:
+    """Model -> the point its runs come from at point ``label``: the point, or ``matched``
+    for the model it does not run."""
+    return {m: label if m in points[label]["models"] else MATCHED for m in MODELS}
+
+
+def _forward(runs: pd.DataFrame, model: str) -> pd.DataFrame:
+    return runs[(runs.model == model) & (runs["pass"] == "forward")]
+
+
 def model_runs(done: dict, points: dict, sweep: str, factor: float) -> pd.DataFrame:
     """runs.csv rows (forward pass) of m12 and m15 at a sweep point: the swept model's from
     its point, the other's from ``matched``."""
-    label = point_label(sweep, factor)
-    frames = []
-    for m in MODELS:
-        src = label if m in points[label]["models"] else MATCHED
-        r = done[src]["runs"]
-        frames.append(r[(r.model == m) & (r["pass"] == "forward")])
-    return _with_rollpitch(pd.concat(frames, ignore_index=True))
+    src = _sources(points, point_label(sweep, factor))
+    return _with_rollpitch(pd.concat([_forward(done[src[m]]["runs"], m) for m in MODELS], ignore_index=True))
 
 
 def _paired(a: pd.DataFrame, b: pd.DataFrame, col: str) -> dict:
@@ -214,8 +216,7 @@ def _paired(a: pd.DataFrame, b: pd.DataFrame, col: str) -> dict:
 
 def _pct(r: dict, prefix: str) -> dict:
     """A ratio of :func:`_paired` as a gain in % (``<prefix>_pct``, ``_lo_pct``, ``_hi_pct``)."""
-    return {f"{prefix}_pct": 100 * (r["ratio"] - 1), f"{prefix}_lo_pct": 100 * (r["ratio_lo"] - 1),
-            f"{prefix}_hi_pct": 100 * (r["ratio_hi"] - 1)}
+    return {f"{prefix}{end}_pct": 100 * (r[f"ratio{end}"] - 1) for end in ("", "_lo", "_hi")}
 
 
 def gain_rows(runs: pd.DataFrame, exclude_inconsistent: bool = False,
@@ -263,12 +264,12 @@ def nees_rows(runs: pd.DataFrame, nees: pd.DataFrame, skip_s: float,
         e = nees[(nees.model == m) & (nees["pass"] == "forward") & (nees.t_s >= skip_s)]
         an = e.anees_nav.to_numpy(float)
         an = an[np.isfinite(an)]
+        p10, p90 = np.quantile(an, [0.1, 0.9]) if len(an) else (np.nan, np.nan)
         rows.append({"model": m, "n_runs": len(r),
                      "n_diverged": int((status[r.index] == "diverged").sum()),
                      "n_inconsistent": int((status[r.index] == "inconsistent").sum()),
                      "anees": float(k.nees_nav.mean()), "band_lo": lo, "band_hi": hi,
-                     "epoch_p10": float(np.quantile(an, 0.1)) if len(an) else np.nan,
-                     "epoch_p90": float(np.quantile(an, 0.9)) if len(an) else np.nan,
+                     "epoch_p10": float(p10), "epoch_p90": float(p90),
                      "in_band": float(np.mean((an >= lo) & (an <= hi))) if len(an) else np.nan,
                      "anis": float(k.nis.mean())})
     return rows
@@ -280,30 +281,21 @@ def tables(done: dict, points: dict, sweeps, base) -> tuple[pd.DataFrame, pd.Dat
     duration = float(base.config["trajectory"].get("duration_s", np.nan))
     ex = base.exclude_inconsistent
     gains, nees = [], []
-    for label, p in points.items():
-        for sweep, f in p["serves"]:
-            if sweep not in sweeps:
-                continue
+    for sweep in sweeps:
+        kind, swept, _ = SWEEPS[sweep]
+        matched = _forward(done[MATCHED]["runs"], swept[0]) if kind == "tuning" else None
+        for f in sorted(f for p in points.values() for s, f in p["serves"] if s == sweep):
+            label = point_label(sweep, f)
             value, unit, share = point_value(sweep, f, gyro, duration)
             head = {"sweep": sweep, "factor": f, "value": value, "unit": unit,
                     "markov_share": share, "point": label}
             runs = model_runs(done, points, sweep, f)
-            matched = None
-            if SWEEPS[sweep][0] == "tuning":
-                mr = done[MATCHED]["runs"]
-                matched = mr[(mr.model == SWEEPS[sweep][1][0]) & (mr["pass"] == "forward")]
             gains += [{**head, **r} for r in gain_rows(runs, ex, matched)]
-            src = {m: label if m in p["models"] else MATCHED for m in MODELS}
+            src = _sources(points, label)
             ne = pd.concat([done[src[m]]["nees"].query("model == @m") for m in MODELS])
             nees += [{**head, **r, "point": src[r["model"]]}
                      for r in nees_rows(runs, ne, base.skip_s, ex)]
-    order = {s: i for i, s in enumerate(sweeps)}
-
-    def ordered(rows):
-        df = pd.DataFrame(rows)
-        return df.assign(_s=df.sweep.map(order)).sort_values(["_s", "factor"], kind="stable") \
-            .drop(columns="_s").reset_index(drop=True)
-    return ordered(gains), ordered(nees)
+    return pd.DataFrame(gains), pd.DataFrame(nees)
 
 
 # -- the answer and the report ----------------------------------------------------------------
@@ -347,8 +339,7 @@ def _ci(v, lo, hi, fmt="+.2f") -> str:
 
 
 def markdown(gains: pd.DataFrame, nees: pd.DataFrame, base, seconds: float, done: dict) -> str:
-    import os
-
+    """``sensitivity.md``: the answer, the wall time, and per sweep its gains and ANEES."""
     computed = sum(d["computed"] for d in done.values())
     per_point = ", ".join(f"{k} {d['seconds']:.1f} s" for k, d in done.items())
     lines = [f"# Sensitivity of the m15 - m12 gain to the stochastic parameters ({base.seeds} runs "
@@ -397,7 +388,7 @@ def _x_axis(ax, sweep: str, factors) -> None:
     ax.axvline(1.0, color="0.4", lw=0.8, ls="--")
 
 
-def _gain_panel(ax, g: pd.DataFrame, sweep: str, color: str, label: str, shift: float = 0.0) -> None:
+def _gain_panel(ax, g: pd.DataFrame, color: str, label: str, shift: float = 0.0) -> None:
     g = g.sort_values("factor")
     x = g.factor.to_numpy(float) * (1 + shift)
     ax.errorbar(x, g.gain_pct, yerr=[g.gain_pct - g.gain_lo_pct, g.gain_hi_pct - g.gain_pct],
@@ -412,7 +403,7 @@ def sweep_figure(gains: pd.DataFrame, nees: pd.DataFrame, sweep: str) -> plots.F
     fig, ax = plots.figure_grid(1, 5, height=2.9, width=15.0, sharex=False)
     xlabel = "truth / configured" if SWEEPS[sweep][0] == "truth" else "tuning / truth"
     for a, (q, _) in zip(ax[0, :4], QUANTITIES, strict=True):
-        _gain_panel(a, g[g.quantity == q], sweep, SWEEP_COLORS[sweep], sweep)
+        _gain_panel(a, g[g.quantity == q], SWEEP_COLORS[sweep], sweep)
         _x_axis(a, sweep, g.factor)
         a.set_title(f"{q} RMS")
         a.set_xlabel(xlabel + " (dashed: truth)")
@@ -447,7 +438,7 @@ def answer_figure(gains: pd.DataFrame) -> plots.Figure:
             g = gains[(gains.sweep == sweep) & (gains.quantity == q)]
             if not g.empty:
                 name = "sigma" if sweep == "gm_sd" else "tau"
-                _gain_panel(a, g, sweep, SWEEP_COLORS[sweep], f"m15 tuned with {name} x factor",
+                _gain_panel(a, g, SWEEP_COLORS[sweep], f"m15 tuned with {name} x factor",
                             shift=0.04 * (2 * k - 1))
                 _x_axis(a, sweep, g.factor)
         a.set_title(f"{q} RMS")
