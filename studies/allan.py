@@ -122,10 +122,15 @@ def validate_preset(path: Path) -> None:
 
 
 def _fmt(v: float) -> str:
-    return "-" if not np.isfinite(v) and not np.isinf(v) else ("inf" if np.isinf(v) else f"{v:.4g}")
+    return "-" if np.isnan(v) else "inf" if np.isinf(v) else f"{v:.4g}"
+
+
+def _interval(r: dict) -> str:
+    return f"[{_fmt(r['lo95'])}, {_fmt(r['hi95'])}]" if r["identified"] else "not identified"
 
 
 def fit_markdown(rows: list[dict], fit: allan.ImuFit, source: str, simulated: bool) -> str:
+    """``fit.md``: the record, then per sensor the fitted parameters (and the truth when simulated)."""
     lines = [f"# IMU noise from a static record: {source}\n",
              f"{fit.n} samples at {fit.fs:g} Hz ({fit.duration_s / 3600:.4g} h); overlapping Allan "
              f"variance at {len(fit.gyro.curve.tau)} cluster times from {fit.gyro.curve.tau[0]:.4g} s to "
@@ -136,15 +141,8 @@ def fit_markdown(rows: list[dict], fit: allan.ImuFit, source: str, simulated: bo
         lines += [f"\n## {'Gyro' if kind == 'gyro' else 'Accelerometer'}\n",
                   "| parameter | axis | estimate | 95 % interval |" + (" truth |" if simulated else ""),
                   "|---|---|---|---|" + ("---|" if simulated else "")]
-        for r in rows:
-            if r["sensor"] != kind:
-                continue
-            interval = ("not identified" if not r["identified"]
-                        else f"[{_fmt(r['lo95'])}, {_fmt(r['hi95'])}]")
-            line = f"| {r['parameter']} | {r['axis']} | {_fmt(r['estimate'])} | {interval} |"
-            if simulated:
-                line += f" {_fmt(r['truth'])} |"
-            lines.append(line)
+        lines += [f"| {r['parameter']} | {r['axis']} | {_fmt(r['estimate'])} | {_interval(r)} |"
+                  + (f" {_fmt(r['truth'])} |" if simulated else "") for r in rows if r["sensor"] == kind]
     lines += ["", "Not identifiable from a static log (constants, removed with the mean): the turn-on "
                   "biases, scale factors and misalignments.", ""]
     lines += [f"- note: {n}" for n in fit.notes]
@@ -152,19 +150,16 @@ def fit_markdown(rows: list[dict], fit: allan.ImuFit, source: str, simulated: bo
 
 
 def console_summary(rows: list[dict], fit: allan.ImuFit, out_dir: Path, simulated: bool) -> str:
+    """The triads' fitted values and the notes, as printed."""
     lines = [f"allan: {fit.n} samples at {fit.fs:g} Hz ({fit.duration_s / 3600:.4g} h) -> {out_dir}"]
-    for r in rows:
-        if r["axis"] != "xyz":
-            continue
-        interval = "not identified" if not r["identified"] else f"[{_fmt(r['lo95'])}, {_fmt(r['hi95'])}]"
-        truth = f"  truth {_fmt(r['truth'])}" if simulated else ""
-        lines.append(f"  {r['sensor']:5s} {r['parameter']:24s} {_fmt(r['estimate']):>10s}  95 % "
-                     f"{interval}{truth}")
+    lines += [f"  {r['sensor']:5s} {r['parameter']:24s} {_fmt(r['estimate']):>10s}  95 % {_interval(r)}"
+              + (f"  truth {_fmt(r['truth'])}" if simulated else "") for r in rows if r["axis"] == "xyz"]
     lines += [f"  note: {n}" for n in fit.notes]
     return "\n".join(lines)
 
 
 def run(args: dict) -> Path:
+    """Read or simulate the record, fit it and write the run directory (module docstring)."""
     out_dir = Path(args.get("out") or Path("outputs") / "allan" / time.strftime("%Y-%m-%d_%H-%M-%S"))
     base_name = args.get("base")
     base = allan.read_preset(preset_file(base_name)) if base_name else None
@@ -174,11 +169,9 @@ def run(args: dict) -> Path:
         source = str(args["data.imu"])
     else:
         path = preset_file(args["preset"])
-        preset = allan.read_preset(path)
-        truth = allan.preset_spec(preset)
-        rng = np.random.default_rng(args["seed"])
-        record = allan.simulate_static(truth, args["rate_hz"], args["hours"] * 3600, rng,
-                                       lat_deg=args["lat_deg"])
+        truth = allan.preset_spec(allan.read_preset(path))
+        record = allan.simulate_static(truth, args["rate_hz"], args["hours"] * 3600,
+                                       np.random.default_rng(args["seed"]), lat_deg=args["lat_deg"])
         source = (f"simulated at rest from {path.name}, {args['hours']:g} h at {args['rate_hz']:g} Hz, "
                   f"seed {args['seed']}")
     if out_dir.exists() and not out_dir.is_dir():
@@ -194,8 +187,7 @@ def run(args: dict) -> Path:
         pd.DataFrame(allan.curve_rows(fit)).to_csv(out_dir / "allan.csv", index=False, float_format="%.8g")
         pd.DataFrame(rows).to_csv(out_dir / "fit.csv", index=False, float_format="%.8g")
         (out_dir / "fit.md").write_text(fit_markdown(rows, fit, source, truth is not None))
-        yaml_path = allan.write_preset(out_dir / "imu_fit.yaml", fit, base, rate, base_name)
-        validate_preset(yaml_path)
+        validate_preset(allan.write_preset(out_dir / "imu_fit.yaml", fit, base, rate, base_name))
         figures = out_dir / "figures"
         figures.mkdir(parents=True, exist_ok=True)
         for kind in allan.KINDS:
@@ -209,8 +201,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         run(parse(argv))
     except (ValueError, OSError) as e:  # UsageError, DataError, ConfigError, RunDirError, a bad record
-        message = " ".join(str(e).split())
-        print(f"allan: error: {message}", file=sys.stderr)
+        print(f"allan: error: {' '.join(str(e).split())}", file=sys.stderr)
         sys.exit(2)
 
 

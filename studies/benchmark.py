@@ -23,6 +23,7 @@ import platform
 import statistics
 import sys
 import time
+from functools import partial
 
 import numpy as np
 
@@ -36,7 +37,9 @@ TACTICAL = sensors.imu_grade("tactical")
 
 
 def _median(fn, repeats):
-    fn()  # warm-up (numba compilation, caches)
+    """Median, min and max time (s) of ``repeats`` calls of ``fn``, after an untimed warm-up
+    call (numba compilation, caches)."""
+    fn()
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
@@ -45,22 +48,29 @@ def _median(fn, repeats):
     return statistics.median(times), min(times), max(times)
 
 
+def _row(step: str, times: tuple, n: int) -> float:
+    """Print a step's row (median, min, max s, us per IMU sample); returns the median."""
+    med, lo, hi = times
+    print(f"| {step} | {med:.3f} | {lo:.3f} | {hi:.3f} | {med / n * 1e6:.3f} |")
+    return med
+
+
 def main(duration_s: float = 3600.0, rate_hz: float = 250.0, repeats: int = 5) -> None:
+    """The simulator's, filters' and smoother's rows of the table."""
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, numpy {np.__version__}; one core; "
           f"{duration_s:.0f} s at {rate_hz:.0f} Hz; median (min-max) of {repeats} runs\n")
-    rows = []
 
     def truth():
         return exact_imu(SurveyStrips(duration_s=duration_s), rate_hz)
 
-    rows.append(("truth + exact IMU (incl. trajectory)", *_median(truth, repeats)))
+    rows = [("truth + exact IMU (incl. trajectory)", _median(truth, repeats))]
     tr = truth()
     C0 = rotations.euler_to_dcm(tr.rph[0])
-    rows.append(("strapdown (free inertial)", *_median(
+    rows.append(("strapdown (free inertial)", _median(
         lambda: strapdown.mechanize(tr.lla[0], tr.vel_n[0], C0, tr.dtheta, tr.dv, tr.dt), repeats)))
     rng = np.random.default_rng(0)
-    rows.append(("IMU errors (tactical)", *_median(
+    rows.append(("IMU errors (tactical)", _median(
         lambda: imu.simulate(tr.dtheta, tr.dv, TACTICAL, tr.dt, rng), repeats)))
     spec = scenario.ScenarioSpec(
         scenario.TrajectorySpec("survey_strips", (("duration_s", duration_s),)), rate_hz, TACTICAL,
@@ -69,38 +79,24 @@ def main(duration_s: float = 3600.0, rate_hz: float = 250.0, repeats: int = 5) -
     n = len(sc.measurements.dtheta)
     print("| step | median s | min s | max s | us per IMU sample |")
     print("|---|---|---|---|---|")
-    for name, med, lo, hi in rows:
-        print(f"| {name} | {med:.3f} | {lo:.3f} | {hi:.3f} | {med / n * 1e6:.3f} |")
+    for step, times in rows:
+        _row(step, times, n)
+    every = int(rate_hz / 10)
     for name in ("m6", "m12", "m15"):
         model = error_state.build_model(name, error_state.PAPER_MODELS[name], TACTICAL, spec.nav_sd,
                                         spec.lever_arm_sd)
-        for every, label in ((int(rate_hz / 10), "P at 10 Hz"), (1, "P every sample")):
-            def run(model=model, every=every):
-                return ekf.run(model, sc.measurements, cov_every=every)
-            med, lo, hi = _median(run, repeats)
-            print(f"| filter {name} ({model.n_states} states, {label}) | {med:.3f} | {lo:.3f} | "
-                  f"{hi:.3f} | {med / n * 1e6:.3f} |")
-            if every == 1:
-                continue
-            plain = med
-            med, lo, hi = _median(lambda model=model, every=every: ekf.run(
-                model, sc.measurements, cov_every=every, smoother=True), repeats)
-            print(f"| filter {name} keeping the smoother's store | {med:.3f} | {lo:.3f} | "
-                  f"{hi:.3f} | {med / n * 1e6:.3f} |")
-            keep = med
-            stores = [ekf.run(model, sc.measurements, cov_every=every, smoother=True)
-                      for _ in range(repeats + 1)]
-            size = stores[0].nodes.nbytes / 1e6
-            smo = []
-            for sol in stores:
-                t = time.perf_counter()
-                smoother.smooth(sol)
-                smo.append(time.perf_counter() - t)
-            med, lo, hi = statistics.median(smo[1:]), min(smo[1:]), max(smo[1:])
-            print(f"| smoother {name} backward pass ({size:.0f} MB store) | {med:.3f} | {lo:.3f} | "
-                  f"{hi:.3f} | {med / n * 1e6:.3f} |")
-            print(f"| smoother {name}: extra cost, (store + backward) / forward - 1 | "
-                  f"{100 * ((keep + med) / plain - 1):.0f} % | | | |")
+        run = partial(ekf.run, model, sc.measurements)
+        plain = _row(f"filter {name} ({model.n_states} states, P at 10 Hz)",
+                     _median(partial(run, cov_every=every), repeats), n)
+        keep = _row(f"filter {name} keeping the smoother's store",
+                    _median(partial(run, cov_every=every, smoother=True), repeats), n)
+        stores = [run(cov_every=every, smoother=True) for _ in range(repeats + 1)]   # one per call
+        back = _row(f"smoother {name} backward pass ({stores[0].nodes.nbytes / 1e6:.0f} MB store)",
+                    _median(lambda s=stores: smoother.smooth(s.pop()), repeats), n)
+        print(f"| smoother {name}: extra cost, (store + backward) / forward - 1 | "
+              f"{100 * ((keep + back) / plain - 1):.0f} % | | | |")
+        _row(f"filter {name} ({model.n_states} states, P every sample)",
+             _median(partial(run, cov_every=1), repeats), n)
 
 
 def reader(repeats: int = 5) -> None:

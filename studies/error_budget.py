@@ -40,6 +40,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from insim.analysis import budget
@@ -108,10 +109,15 @@ def _cell(r) -> str:
             f" ({100 * r.cov_share:.0f} %)")
 
 
+def _agreement(t: pd.DataFrame) -> tuple[int, pd.Series]:
+    """How many comparisons lie outside their 95 % interval, and the row of the largest discrepancy."""
+    return int((~t.inside).sum()), t.loc[t.discrepancy.abs().idxmax()]
+
+
 def markdown(res: dict, spec) -> str:
+    """``budget.md``: the agreement, then per model and statistic the sources' table."""
     t = res["table"]
-    n_out = int((~t.inside).sum())
-    worst = t.loc[t.discrepancy.abs().idxmax()]
+    n_out, worst = _agreement(t)
     lines = ["# Error budget\n",
              f"Covariance analysis / Monte Carlo ablation ({res['mc'].n_runs} runs per source, "
              "one source on at a time, common random numbers) [95 % BCa interval] (share of the "
@@ -123,18 +129,15 @@ def markdown(res: dict, spec) -> str:
              f"{worst.discrepancy:+.2f} interval half-widths ({worst.model}, {worst.source}, "
              f"{worst.stat}, {worst.quantity}).\n"]
     claims = claims_table(res, spec.skip_s)
+    qs = quantities.QUANTITIES
     for name in res["budgets"]:
         for stat in ("end", "mean"):
-            sub = t[(t.model == name) & (t.stat == stat)]
-            rows = []
-            for source in list(res["sources"]) + [budget.ALL]:
-                s = sub[sub.source == source]
-                rows.append({"source": s.label.iloc[0],
-                             **{q: _cell(s[s.quantity == q].iloc[0]) for q in quantities.QUANTITIES}})
-            c = claims[(claims.model == name) & (claims.stat == stat)]
-            rows.append({"source": "filter's own claim",
-                         **{q: f"{c[c.quantity == q].filter_rms.iloc[0]:.3g}"
-                            for q in quantities.QUANTITIES}})
+            cells = {(r.source, r.quantity): r for r in t[(t.model == name) & (t.stat == stat)].itertuples()}
+            claim = {r.quantity: r.filter_rms for r in
+                     claims[(claims.model == name) & (claims.stat == stat)].itertuples()}
+            rows = [{"source": cells[s, qs[0]].label, **{q: _cell(cells[s, q]) for q in qs}}
+                    for s in [*res["sources"], budget.ALL]]
+            rows.append({"source": "filter's own claim", **{q: f"{claim[q]:.3g}" for q in qs}})
             lines.append(f"## {name}, {STAT_TITLES[stat]}\n")
             lines.append(report.markdown(pd.DataFrame(rows)))
     return "\n".join(lines)
@@ -151,20 +154,18 @@ def budget_figure(res: dict, stat: str):
     t = t[t.stat == stat]
     names, sources = list(res["budgets"]), list(res["sources"])
     nq = len(quantities.QUANTITIES)
+    colors = [SOURCE_COLORS[i % len(SOURCE_COLORS)] for i in range(len(sources))]
     fig, axes = plots.figure_grid(len(names), nq + 1, height=1.9, width=12.0, sharex=False)
     for mi, name in enumerate(names):
         for qi, qn in enumerate(quantities.QUANTITIES):
             ax = axes[mi, qi]
             f2 = quantities.SCALE[qn] ** 2
-            sub = t[(t.model == name) & (t.quantity == qn)]
-            for k, col in enumerate(("cov_mse", "mc_mse")):
-                bottom = 0.0
-                for si, source in enumerate(sources):
-                    v = float(sub[sub.source == source][col].iloc[0]) * f2
-                    ax.bar(k, v, 0.7, bottom=bottom, color=SOURCE_COLORS[si % len(SOURCE_COLORS)],
-                           hatch="//" if k else None, edgecolor="white", lw=0.3)
-                    bottom += v
-            a = sub[sub.source == budget.ALL].iloc[0]
+            by = {r.source: r for r in t[(t.model == name) & (t.quantity == qn)].itertuples()}
+            for k, col in enumerate(("cov_mse", "mc_mse")):   # one bar of the sources stacked
+                v = np.array([getattr(by[s], col) for s in sources]) * f2
+                ax.bar([k] * len(v), v, 0.7, bottom=np.cumsum(v) - v, color=colors,
+                       hatch="//" if k else None, edgecolor="white", lw=0.3)
+            a = by[budget.ALL]
             ax.errorbar(1, a.mc_mse * f2, yerr=[[(a.mc_mse - a.mc_lo) * f2], [(a.mc_hi - a.mc_mse) * f2]],
                         fmt="k_", ms=12, capsize=3)
             ax.set_xticks([0, 1], ["cov", "MC"])
@@ -174,8 +175,7 @@ def budget_figure(res: dict, stat: str):
             if qi == 0:
                 ax.set_ylabel(f"{name}: MSE")
         axes[mi, nq].axis("off")
-    handles = [Patch(color=SOURCE_COLORS[i % len(SOURCE_COLORS)], label=budget.SOURCE_LABELS[s])
-               for i, s in enumerate(sources)]
+    handles = [Patch(color=c, label=budget.SOURCE_LABELS[s]) for c, s in zip(colors, sources, strict=True)]
     handles.append(Patch(facecolor="white", edgecolor="black", hatch="//", label="Monte Carlo ablation"))
     axes[0, nq].legend(handles=handles, loc="upper left", fontsize=7, frameon=False)
     axes[-1, nq].text(0, 0.5, "bar: black, Monte Carlo\nwith all sources on,\n95 % interval", fontsize=7,
@@ -185,19 +185,14 @@ def budget_figure(res: dict, stat: str):
     return fig
 
 
-def write_figures(res: dict, fig_dir: Path) -> None:
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    for stat, name in (("end", "budget_end"), ("mean", "budget_rms")):
-        plots.save(budget_figure(res, stat), fig_dir / name)
-
-
 # -- command -------------------------------------------------------------------------------
 def summary(res: dict, out_dir: Path) -> str:
+    """The console summary: the agreement and every model's total at the end."""
     t = res["table"]
-    worst = t.loc[t.discrepancy.abs().idxmax()]
+    n_out, worst = _agreement(t)
     tim = res["timing"]
     lines = [f"error budget: {len(res['sources'])} sources, {res['mc'].n_runs} runs each (and all on)",
-             f"agreement: {int((~t.inside).sum())} of {len(t)} outside the 95 % interval; largest "
+             f"agreement: {n_out} of {len(t)} outside the 95 % interval; largest "
              f"discrepancy {worst.discrepancy:+.2f} ({worst.model}, {worst.source}, {worst.stat}, "
              f"{worst.quantity})"]
     end = t[(t.stat == "end") & (t.source == budget.ALL)]
@@ -210,6 +205,7 @@ def summary(res: dict, out_dir: Path) -> str:
 
 
 def task(spec, cfg, out_dir: Path) -> None:
+    """The study's Hydra task: analyse, write the tables, report and figures, print the summary."""
     if spec.kind != "montecarlo":
         cli.error("error_budget: `kind` must be montecarlo (a simulated truth)")
     t0 = time.perf_counter()
@@ -223,7 +219,8 @@ def task(spec, cfg, out_dir: Path) -> None:
     storage.write_csv(claims_table(res, spec.skip_s), out_dir / "claims.csv")
     (out_dir / "budget.md").write_text(markdown(res, spec))
     if spec.figures:
-        write_figures(res, out_dir / "figures")
+        for stat, name in (("end", "budget_end"), ("mean", "budget_rms")):
+            plots.save(budget_figure(res, stat), out_dir / "figures" / name)
     res["timing"]["total"] = time.perf_counter() - t0
     print(summary(res, out_dir))
 

@@ -99,18 +99,13 @@ Neither edition's checkpoint survey accuracy or count rules are modelled (the tr
 exact, and every image point is a check point)."""
 
 
-def across_footprint_m(camera, height_m: float) -> float:
-    """Across-track footprint (m) of a nadir image at ``height_m`` above the terrain."""
-    return float(camera.footprint_m(height_m)[0])
-
-
 def points(base, heights) -> dict:
     """The study's points: label -> keys (as :func:`insim.experiments.compose.derive` takes
     them) on ``base`` (a camera study)."""
     cam, terrain = base.camera.camera, base.camera.trigger.terrain_height_m
     out: dict = {"default": {}}
     for h in heights:
-        spacing = round((1 - SIDE_OVERLAP) * across_footprint_m(cam, h), 1)
+        spacing = round((1 - SIDE_OVERLAP) * float(cam.footprint_m(h)[0]), 1)   # across-track footprint
         out[f"h{h:g}"] = {"trajectory.height_m": terrain + h, "trajectory.strip_spacing_m": spacing}
     out["latency_probe"] = {"camera.latency_s": LATENCY_PROBE_S}
     return out
@@ -128,31 +123,43 @@ def run_point(base, label: str, keys: dict, out_dir: Path, command: list[str], s
     return {"runs": res.runs, "summary": res.summary, "spec": spec}
 
 
-def _interval(x, scale: float = 1.0) -> tuple[float, float, float]:
-    m, lo, hi = mean_interval(np.asarray(x, float))
-    return m * scale, lo * scale, hi * scale
-
-
 def _kept(runs: pd.DataFrame) -> pd.DataFrame:
     return runs[tabulate.run_status(runs).to_numpy() != "diverged"]
+
+
+def _by_pass(runs: pd.DataFrame):
+    """The runs that did not diverge, grouped by model and pass (in their order)."""
+    return _kept(runs).groupby(["model", "pass"], sort=False)
+
+
+def _selected(runs: pd.DataFrame, model: str, pass_: str) -> pd.DataFrame:
+    g = _kept(runs)
+    return g[(g.model == model) & (g["pass"] == pass_)]
+
+
+DEFAULT_COLS = ("ground_rmse_r_m", "ground_rmse_z_m", "ground_rmse_r_px", "ground_rmse_z_px",
+                "ground_pred_r_m", "ground_pred_z_m", "ground_pred_z_indep_m")
+"""The columns :func:`default_table` gives with their intervals (:func:`height_table` adds
+RMSE_x and RMSE_y before them)."""
+
+
+def _intervals(g: pd.DataFrame, cols) -> dict:
+    """``<col>_mean``, ``<col>_ci95_lo``, ``<col>_ci95_hi`` of each column: the mean over the
+    runs and its 95 % BCa interval."""
+    out = {}
+    for c in cols:
+        out[f"{c}_mean"], out[f"{c}_ci95_lo"], out[f"{c}_ci95_hi"] = mean_interval(g[c].to_numpy(float))
+    return out
 
 
 def height_table(done: dict, heights) -> pd.DataFrame:
     """Per height, model and pass: the ground RMSEs (m, GSD) with their intervals, the
     predictions, and the GSD."""
-    rows = []
-    for h in heights:
-        runs = _kept(done[f"h{h:g}"]["runs"])
-        for (model, pass_), g in runs.groupby(["model", "pass"], sort=False):
-            row = {"height_m": h, "model": model, "pass": pass_, "label": report.label(model, pass_),
-                   "n_runs": len(g), "gsd_m": float(g["ground_gsd_m"].mean()),
-                   "photos": int(g["ground_photos"].iloc[0])}
-            for col in ("ground_rmse_x_m", "ground_rmse_y_m", "ground_rmse_r_m", "ground_rmse_z_m",
-                        "ground_rmse_r_px", "ground_rmse_z_px", "ground_pred_r_m", "ground_pred_z_m",
-                        "ground_pred_z_indep_m"):
-                row[f"{col}_mean"], row[f"{col}_ci95_lo"], row[f"{col}_ci95_hi"] = _interval(g[col])
-            rows.append(row)
-    return pd.DataFrame(rows)
+    return pd.DataFrame([
+        {"height_m": h, "model": model, "pass": pass_, "label": report.label(model, pass_), "n_runs": len(g),
+         "gsd_m": float(g["ground_gsd_m"].mean()), "photos": int(g["ground_photos"].iloc[0]),
+         **_intervals(g, ("ground_rmse_x_m", "ground_rmse_y_m", *DEFAULT_COLS))}
+        for h in heights for (model, pass_), g in _by_pass(done[f"h{h:g}"]["runs"])])
 
 
 def class_up(x_cm: float) -> float:
@@ -181,11 +188,11 @@ def budget_table(runs: pd.DataFrame) -> pd.DataFrame:
     """Per model and pass, each source's RMSE alone (mono-plotting horizontal and stereo
     vertical, cm; mean square over the runs) and its share of their sum of squares."""
     rows = []
-    for (model, pass_), g in _kept(runs).groupby(["model", "pass"], sort=False):
-        for what, suffix in (("mono r", "r_m"), ("stereo z", "z_m")):
-            ms = {s: float(np.nanmean(g[f"ground_src_{s}_{suffix}"] ** 2)) for s in scoring.SOURCES}
+    for (model, pass_), g in _by_pass(runs):
+        for what, axis in (("mono r", "r"), ("stereo z", "z")):
+            ms = {s: float(np.nanmean(g[f"ground_src_{s}_{axis}_m"] ** 2)) for s in scoring.SOURCES}
             total = sum(ms.values())
-            whole = float(np.nanmean(g["ground_rmse_r_m" if suffix == "r_m" else "ground_rmse_z_m"] ** 2))
+            whole = float(np.nanmean(g[f"ground_rmse_{axis}_m"] ** 2))
             for s, v in ms.items():
                 rows.append({"model": model, "pass": pass_, "error": what, "source": s,
                              "rmse_cm": 100 * np.sqrt(v), "share_pct": 100 * v / total if total else np.nan,
@@ -194,14 +201,13 @@ def budget_table(runs: pd.DataFrame) -> pd.DataFrame:
 
 
 def _ms(runs: pd.DataFrame, model: str, pass_: str, col: str) -> float:
-    g = _kept(runs)
-    g = g[(g.model == model) & (g["pass"] == pass_)]
-    return float(np.nanmean(g[col].to_numpy(float) ** 2))
+    return float(np.nanmean(_selected(runs, model, pass_)[col].to_numpy(float) ** 2))
 
 
 INVERSE_CLASSES_CM = (7.5, 10.0, 12.5, 15.0, 20.0, 30.0)
 """The classes the inverse question is answered for (from the budget's scaling; the chosen
 ``target_cm`` is also flown)."""
+INVERSE_UNITS = {"boresight": "deg (roll/pitch sd; heading x 4)", "timing": "s"}
 
 
 def inverse_table(done: dict, target_cm: float, model: str, pass_: str,
@@ -214,28 +220,15 @@ def inverse_table(done: dict, target_cm: float, model: str, pass_: str,
     installation is drawn independently of the navigation errors), so ``MS(s) = MS_default
     + ((s / s0)^2 - 1) MS_source(s0)``. Returns the table and the keys of the two points
     that fly the answers for ``target_cm``."""
-    tables, checks = [], {}
-    for x in sorted(set(classes) | {target_cm}):
-        t, c = _inverse_one(done, x, model, pass_)
-        tables.append(t)
-        if x == target_cm:
-            checks = c
-    return pd.concat(tables, ignore_index=True), checks
-
-
-def _inverse_one(done: dict, target_cm: float, model: str, pass_: str) -> tuple[pd.DataFrame, dict]:
-    """:func:`inverse_table` for one class."""
     base_runs, probe = done["default"]["runs"], done["latency_probe"]["runs"]
-    spec = done["default"]["spec"]
-    X = target_cm / 100.0
-    limits = {"r": (X / 2) ** 2, "z": X ** 2}
-    b0 = np.degrees(np.asarray(spec.camera.installation.boresight_sd_rad, float))
-    latency0 = float(spec.camera.installation.latency_s)   # the default's (the probe replaces it)
-    rows, checks = [], {}
-    for source, size0, runs in (("boresight", float(b0[0]), base_runs), ("timing", LATENCY_PROBE_S, probe)):
-        factors = []
-        for axis, col in (("r", "ground_rmse_r_m"), ("z", "ground_rmse_z_m")):
-            total = _ms(base_runs, model, pass_, col)
+    installation = done["default"]["spec"].camera.installation
+    b0 = np.degrees(np.asarray(installation.boresight_sd_rad, float))
+    latency0 = float(installation.latency_s)   # the default's (the probe replaces it)
+    sources = (("boresight", float(b0[0]), base_runs), ("timing", LATENCY_PROBE_S, probe))
+    terms = {}   # (source, axis) -> (mean square of the rest, the source's at its reference size)
+    for source, size0, runs in sources:
+        for axis in ("r", "z"):
+            total = _ms(base_runs, model, pass_, f"ground_rmse_{axis}_m")
             own = _ms(base_runs, model, pass_, f"ground_src_{source}_{axis}_m")   # the default's part
             part = _ms(runs, model, pass_, f"ground_src_{source}_{axis}_m")       # at the reference size
             if source == "timing":
@@ -243,20 +236,28 @@ def _inverse_one(done: dict, target_cm: float, model: str, pass_: str) -> tuple[
                 # the default's jitter stays at any latency, its latency L_d is replaced
                 a = (part - own) / (size0 ** 2 - latency0 ** 2) if abs(latency0) != size0 else np.nan
                 part, own = a * size0 ** 2, a * latency0 ** 2
-            rest = total - own
-            room = limits[axis] - rest
-            factors.append(np.inf if part <= 0 else (np.sqrt(room / part) if room > 0 else 0.0))
-        f = float(np.min(factors))   # NaN when the probe is the default (no latency effect to scale)
-        size = f * size0
-        rows.append({"source": source, "unit": "deg (roll/pitch sd; heading x 4)" if source == "boresight"
-                     else "s", "reference": size0, "largest": size, "limited_by": "horizontal" if
-                     factors[0] <= factors[1] else "vertical", "target_cm": target_cm, "model": model,
-                     "pass": pass_})
-        if source == "boresight" and np.isfinite(size):
-            checks[f"check_boresight_{target_cm:g}cm"] = {
-                "camera.boresight_sd_deg": [float(x) for x in b0 * f]}
-        elif np.isfinite(size):
-            checks[f"check_latency_{target_cm:g}cm"] = {"camera.latency_s": float(size)}
+            terms[source, axis] = (total - own, part)
+    rows, checks = [], {}
+    for x in sorted(set(classes) | {target_cm}):
+        X = x / 100.0
+        limits = {"r": (X / 2) ** 2, "z": X ** 2}
+        for source, size0, _ in sources:
+            factors = []
+            for axis in ("r", "z"):
+                rest, part = terms[source, axis]
+                room = limits[axis] - rest
+                factors.append(np.inf if part <= 0 else (np.sqrt(room / part) if room > 0 else 0.0))
+            f = float(np.min(factors))   # NaN when the probe is the default (no latency effect to scale)
+            size = f * size0
+            rows.append({"source": source, "unit": INVERSE_UNITS[source], "reference": size0, "largest": size,
+                         "limited_by": "horizontal" if factors[0] <= factors[1] else "vertical",
+                         "target_cm": x, "model": model, "pass": pass_})
+            if x != target_cm or not np.isfinite(size):
+                continue
+            if source == "boresight":
+                checks[f"check_boresight_{x:g}cm"] = {"camera.boresight_sd_deg": [float(v) for v in b0 * f]}
+            else:
+                checks[f"check_latency_{x:g}cm"] = {"camera.latency_s": float(size)}
     return pd.DataFrame(rows), checks
 
 
@@ -264,9 +265,9 @@ def paper_pos_table(base_spec) -> pd.DataFrame:
     """The predicted ground errors of the paper's POS class at the default flight
     (:func:`insim.analysis.georef.scoring.predict_from_pose_sd`)."""
     geo = tasks.geometry_for(base_spec)
+    p, rp = PAPER_POS["position_m"], PAPER_POS["roll_pitch_deg"] * units.DEG
     rows = []
     for heading in PAPER_POS["heading_deg"]:
-        p, rp = PAPER_POS["position_m"], PAPER_POS["roll_pitch_deg"] * units.DEG
         pred = scoring.predict_from_pose_sd(geo, base_spec.camera, [p, p, p, rp, rp, heading * units.DEG])
         rows.append({"position_sd_cm": 100 * p, "roll_pitch_sd_deg": PAPER_POS["roll_pitch_deg"],
                      "heading_sd_deg": heading, "gsd_cm": 100 * geo.gsd_m,
@@ -276,56 +277,47 @@ def paper_pos_table(base_spec) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _cm(m, lo, hi) -> str:
-    return f"{100 * m:.3g} [{100 * lo:.3g}, {100 * hi:.3g}]"
-
-
 def default_table(runs: pd.DataFrame) -> pd.DataFrame:
     """The default flight: per model and pass, RMSE_r and RMSE_z (cm and GSD) with their
     intervals, and the predictions."""
-    rows = []
-    for (model, pass_), g in _kept(runs).groupby(["model", "pass"], sort=False):
-        row = {"model": model, "pass": pass_}
-        for col in ("ground_rmse_r_m", "ground_rmse_z_m", "ground_rmse_r_px", "ground_rmse_z_px",
-                    "ground_pred_r_m", "ground_pred_z_m", "ground_pred_z_indep_m"):
-            row[f"{col}_mean"], row[f"{col}_ci95_lo"], row[f"{col}_ci95_hi"] = _interval(g[col])
-        row["gsd_m"] = float(g["ground_gsd_m"].mean())
-        rows.append(row)
-    return pd.DataFrame(rows)
+    return pd.DataFrame([{"model": model, "pass": pass_, **_intervals(g, DEFAULT_COLS),
+                          "gsd_m": float(g["ground_gsd_m"].mean())} for (model, pass_), g in _by_pass(runs)])
+
+
+def _ci(table: pd.DataFrame, col: str, scale: float = 1) -> list[str]:
+    """``mean [lo, hi]`` of an interval column of each row, times ``scale``, to 3 digits."""
+    return [f"{scale * m:.3g} [{scale * lo:.3g}, {scale * hi:.3g}]" for m, lo, hi in
+            zip(table[f"{col}_mean"], table[f"{col}_ci95_lo"], table[f"{col}_ci95_hi"], strict=True)]
+
+
+def _g3(values, scale: float = 1) -> list[str]:
+    return [f"{scale * v:.3g}" for v in values]
 
 
 def markdown(default: pd.DataFrame, heights: pd.DataFrame, asprs: pd.DataFrame, budget: pd.DataFrame,
              inverse: pd.DataFrame, checks: dict, paper: pd.DataFrame, spec, seconds: float) -> str:
+    """The study's report (``georeferencing.md``)."""
     show = pd.DataFrame({
         "model": default.model, "pass": default["pass"],
-        "RMSE_r [cm]": [_cm(r.ground_rmse_r_m_mean, r.ground_rmse_r_m_ci95_lo, r.ground_rmse_r_m_ci95_hi)
-                        for r in default.itertuples()],
-        "RMSE_r [GSD]": [f"{r.ground_rmse_r_px_mean:.3g} [{r.ground_rmse_r_px_ci95_lo:.3g}, "
-                         f"{r.ground_rmse_r_px_ci95_hi:.3g}]" for r in default.itertuples()],
-        "predicted RMSE_r [cm]": [f"{100 * r.ground_pred_r_m_mean:.3g}" for r in default.itertuples()],
-        "RMSE_z [cm]": [_cm(r.ground_rmse_z_m_mean, r.ground_rmse_z_m_ci95_lo, r.ground_rmse_z_m_ci95_hi)
-                        for r in default.itertuples()],
-        "RMSE_z [GSD]": [f"{r.ground_rmse_z_px_mean:.3g}" for r in default.itertuples()],
+        "RMSE_r [cm]": _ci(default, "ground_rmse_r_m", 100), "RMSE_r [GSD]": _ci(default, "ground_rmse_r_px"),
+        "predicted RMSE_r [cm]": _g3(default.ground_pred_r_m_mean, 100),
+        "RMSE_z [cm]": _ci(default, "ground_rmse_z_m", 100),
+        "RMSE_z [GSD]": _g3(default.ground_rmse_z_px_mean),
         "predicted RMSE_z [cm] (correlated - independent)": [
-            f"{100 * r.ground_pred_z_m_mean:.3g} - {100 * r.ground_pred_z_indep_m_mean:.3g}"
-            for r in default.itertuples()]})
-    h = heights.assign(**{
-        "RMSE_r [cm]": [_cm(r.ground_rmse_r_m_mean, r.ground_rmse_r_m_ci95_lo, r.ground_rmse_r_m_ci95_hi)
-                        for r in heights.itertuples()],
-        "RMSE_z [cm]": [_cm(r.ground_rmse_z_m_mean, r.ground_rmse_z_m_ci95_lo, r.ground_rmse_z_m_ci95_hi)
-                        for r in heights.itertuples()],
-        "RMSE_r [GSD]": [f"{r.ground_rmse_r_px_mean:.3g}" for r in heights.itertuples()],
-        "RMSE_z [GSD]": [f"{r.ground_rmse_z_px_mean:.3g}" for r in heights.itertuples()],
-        "GSD [cm]": [f"{100 * r.gsd_m:.3g}" for r in heights.itertuples()]})
-    h = h[["height_m", "model", "pass", "GSD [cm]", "photos", "RMSE_r [cm]", "RMSE_r [GSD]", "RMSE_z [cm]",
-           "RMSE_z [GSD]"]]
-    a = asprs.assign(**{c: asprs[c].map(lambda v: f"{v:.3g}") for c in
-                        ("rmse_xy_hi_cm", "rmse_h_hi_cm", "rmse_v_hi_cm", "gsd_cm", "x_2014_cm",
-                         "x_2023_cm")})
+            f"{100 * c:.3g} - {100 * i:.3g}"
+            for c, i in zip(default.ground_pred_z_m_mean, default.ground_pred_z_indep_m_mean, strict=True)]})
+    h = heights[["height_m", "model", "pass"]].assign(**{
+        "GSD [cm]": _g3(heights.gsd_m, 100), "photos": heights.photos,
+        "RMSE_r [cm]": _ci(heights, "ground_rmse_r_m", 100),
+        "RMSE_r [GSD]": _g3(heights.ground_rmse_r_px_mean),
+        "RMSE_z [cm]": _ci(heights, "ground_rmse_z_m", 100),
+        "RMSE_z [GSD]": _g3(heights.ground_rmse_z_px_mean)})
+    a = asprs.assign(**{c: _g3(asprs[c]) for c in ("rmse_xy_hi_cm", "rmse_h_hi_cm", "rmse_v_hi_cm",
+                                                   "gsd_cm", "x_2014_cm", "x_2023_cm")})
     b = budget.pivot_table(index=["model", "pass", "error"], columns="source", values="share_pct",
                            sort=False).reset_index()
     b = b[["model", "pass", "error", *scoring.SOURCES]].round(1)
-    inv = inverse.assign(largest=inverse["largest"].map(lambda v: f"{v:.3g}"))
+    inv = inverse.assign(largest=_g3(inverse["largest"]))
     target = float(inverse.attrs.get("target_cm", inverse.target_cm.iloc[-1]))
     lines = [f"# Direct georeferencing: {spec.camera.camera.width_px} x {spec.camera.camera.height_px} px, "
              f"f = {1e3 * spec.camera.camera.focal_length_m:g} mm, {spec.seeds} runs per point "
@@ -354,6 +346,7 @@ def markdown(default: pd.DataFrame, heights: pd.DataFrame, asprs: pd.DataFrame, 
 
 def run(base, out_dir: Path, command: list[str], heights=DEFAULT_HEIGHTS, target_cm: float = 15.0,
         target_model: str = "m12", target_pass: str = "smoothed", say=print) -> dict:
+    """Every point, table, figure and the report into ``out_dir``; returns the tables."""
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     if base.camera is not None and base.camera.installation.boresight_error_rad is not None:
@@ -361,8 +354,8 @@ def run(base, out_dir: Path, command: list[str], heights=DEFAULT_HEIGHTS, target
         raise ValueError("`camera.boresight_error_deg`: the study scales the drawn boresight "
                          "residual (camera.boresight_sd_deg); a fixed boresight error has no sd to "
                          "scale: leave it out")
-    pts = points(base, heights)
-    done = {label: run_point(base, label, keys, out_dir, command, say) for label, keys in pts.items()}
+    done = {label: run_point(base, label, keys, out_dir, command, say)
+            for label, keys in points(base, heights).items()}
     default = default_table(done["default"]["runs"])
     heights_t = height_table(done, heights)
     asprs = asprs_table(heights_t)
@@ -373,9 +366,7 @@ def run(base, out_dir: Path, command: list[str], heights=DEFAULT_HEIGHTS, target
     inverse.attrs["target_cm"] = target_cm
     checks = {}
     for label, keys in check_keys.items():
-        d = run_point(base, label, keys, out_dir, command, say)
-        g = _kept(d["runs"])
-        g = g[(g.model == target_model) & (g["pass"] == target_pass)]
+        g = _selected(run_point(base, label, keys, out_dir, command, say)["runs"], target_model, target_pass)
         checks[label] = {"rmse_h_cm": 100 * np.sqrt(np.mean(g["ground_rmse_r_m"] ** 2)),
                          "rmse_v_cm": 100 * np.sqrt(np.mean(g["ground_rmse_z_m"] ** 2)),
                          "target_cm": target_cm}

@@ -38,20 +38,12 @@ from insim.analysis import statistics
 from insim.base import earth, units
 from insim.experiments import cli, montecarlo, plots, report, storage, tabulate
 
-QUANTITIES = [("position", "m", 1.0), ("velocity", "m/s", 1.0), ("roll/pitch", "deg", 1.0),
-              ("heading", "deg", 1.0)]
-"""Quantities of the claim-3 table (name, unit, scale of the runs.csv value)."""
+QUANTITIES = [("position", "m", "pos_rms_m"), ("velocity", "m/s", "vel_rms_mps"),
+              ("roll/pitch", "deg", "level_rms_deg"), ("heading", "deg", "heading_rms_deg")]
+"""Quantities of the claim-3 table: name, unit, the runs.csv column (``level_rms_deg``: the RMS
+of roll and pitch, ``sqrt((roll^2 + pitch^2) / 2)``)."""
 HEADING, POSITION = 8, slice(0, 3)
 """Columns of a stored ``epoch_err``/``epoch_sd`` (see tasks._series)."""
-
-
-def per_run(runs: pd.DataFrame, quantity: str) -> pd.Series:
-    """A runs.csv quantity per run: RMS of position, velocity, heading; roll/pitch is the RMS
-    of the two, ``sqrt((roll^2 + pitch^2) / 2)``."""
-    if quantity == "roll/pitch":
-        return np.sqrt((runs["roll_rms_deg"] ** 2 + runs["pitch_rms_deg"] ** 2) / 2)
-    col = {"position": "pos_rms_m", "velocity": "vel_rms_mps", "heading": "heading_rms_deg"}
-    return runs[col[quantity]]
 
 
 def first_turn_s(track_t: np.ndarray, track_lla: np.ndarray, rate_deg_s: float = 1.0) -> float:
@@ -74,36 +66,34 @@ def window_rms(series, column, start: float, end: float) -> float:
     return float(np.sqrt(np.mean(e[w] ** 2))) if w.any() else np.nan
 
 
+def _kept_seeds(by: dict, model: str, seeds: int) -> list[int]:
+    """The runs of ``model`` that did not diverge, in a pass's ``(model, run) -> RunResult``."""
+    return [r for r in range(seeds) if not by[(model, r)].row["diverged"]]
+
+
 def claim3_table(result) -> tuple[pd.DataFrame, float]:
     """The claim-3 rows (see the module docstring) of a study's
     :class:`~insim.experiments.results.StudyResult`, and the first turn's time."""
     spec, runs = result.spec, result.runs
     ok = runs[tabulate.run_status(runs) != "diverged"]
+    ok = ok.assign(level_rms_deg=np.sqrt((ok["roll_rms_deg"] ** 2 + ok["pitch_rms_deg"] ** 2) / 2))
     rows = []
     for model in spec.models:
         both = ok[ok.model == model].pivot_table(index="seed", columns="pass", aggfunc="first",
-                                                 values=["pos_rms_m", "vel_rms_mps",
-                                                         "roll_rms_deg", "pitch_rms_deg",
-                                                         "heading_rms_deg"])
-        for q, unit, _ in QUANTITIES:
-            fw = per_run(both.xs("forward", axis=1, level=1), q).to_numpy(float)
-            sm = per_run(both.xs("smoothed", axis=1, level=1), q).to_numpy(float)
-            rows.append({"model": model, "quantity": q, "window": f"after {spec.skip_s:g} s",
-                         "unit": unit, **statistics.paired_ratio(fw, sm)})
+                                                 values=[col for _, _, col in QUANTITIES])
+        for q, unit, col in QUANTITIES:
+            rows.append({"model": model, "quantity": q, "window": f"after {spec.skip_s:g} s", "unit": unit,
+                         **statistics.paired_ratio(both[col, "forward"], both[col, "smoothed"])})
     passes = result.passes()
     track = plots.stored_track(passes["forward"])
     t_turn = first_turn_s(*track) if track is not None else np.nan
     if np.isfinite(t_turn):
         for model in spec.models:
+            kept = _kept_seeds(passes["forward"], model, spec.seeds)
             for name, (a, b) in (("before the first turn", (0.0, t_turn)),
                                  ("after the first turn", (t_turn, np.inf))):
-                fw, sm = [], []
-                for r in range(spec.seeds):
-                    f, s = passes["forward"][(model, r)], passes["smoothed"][(model, r)]
-                    if f.row["diverged"]:
-                        continue
-                    fw.append(window_rms(f.series, HEADING, a, b))
-                    sm.append(window_rms(s.series, HEADING, a, b))
+                fw, sm = ([window_rms(passes[p][(model, r)].series, HEADING, a, b) for r in kept]
+                          for p in ("forward", "smoothed"))
                 rows.append({"model": model, "quantity": "heading", "window": name, "unit": "deg",
                              **statistics.paired_ratio(np.degrees(fw), np.degrees(sm))})
     return pd.DataFrame(rows), t_turn
@@ -173,7 +163,7 @@ def over_time_figure(result, t_turn: float) -> plots.Figure:
             a = ax[k, j]
             for pass_, colour in (("forward", c), ("smoothed", "k")):
                 by = passes[pass_]
-                series = [by[(m, r)].series for r in range(spec.seeds) if not by[(m, r)].row["diverged"]]
+                series = [by[(m, r)].series for r in _kept_seeds(by, m, spec.seeds)]
                 t = series[0].t_s
                 e = np.array([np.asarray(s.epoch_err[:, col], float) for s in series])
                 sd = np.array([np.asarray(s.epoch_sd[:, col], float) for s in series])
@@ -203,13 +193,14 @@ def task(spec, cfg, out_dir: Path) -> None:
     result = montecarlo.run_study(spec, out_dir, figures=spec.figures)
     table, t_turn = claim3_table(result)
     storage.write_csv(table, out_dir / "claim3.csv")
-    (out_dir / "claim3.md").write_text(claim3_markdown(table, spec, t_turn))
+    text = claim3_markdown(table, spec, t_turn)
+    (out_dir / "claim3.md").write_text(text)
     if spec.figures:
         plots.save(ratio_figure(table, list(spec.models)), out_dir / "figures" / "claim3_ratio")
         plots.save(over_time_figure(result, t_turn), out_dir / "figures" / "claim3_over_time")
     print(report.console_summary(result, out_dir))
     print()
-    print(claim3_markdown(table, spec, t_turn))
+    print(text)
 
 
 def main(argv=None):

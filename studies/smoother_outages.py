@@ -6,8 +6,7 @@ study places outages of 10, 30, 60 and 120 s (``lengths=...``) centred on straig
 and on turns of the default flight (one outage per strip or turn, at least 60 s of GNSS
 between them, all after ``metrics.skip_s``; the default flight's strips last 88 s and its
 teardrop turns 107 s, so the longest outages run into the neighbouring phase), runs every
-model with the
-smoother (``smoother=true``) and reads each outage's errors from ``outages.csv``.
+model with the smoother (``smoother=true``) and reads each outage's errors from ``outages.csv``.
 
     python studies/smoother_outages.py                        # 20 seeds x 1 h
     python studies/smoother_outages.py seeds=5 lengths=10,60  # study keys, then insim overrides
@@ -35,6 +34,7 @@ from insim.simulation import scenario
 from insim.simulation.phases import phases_from_roll
 
 LENGTHS_S = (10.0, 30.0, 60.0, 120.0)
+"""Outage lengths (s) unless ``lengths=`` is given."""
 SPACING_S = 60.0
 """GNSS time kept between two outages (s): the filter reconverges in between."""
 ERRORS = [("pos_max_m", "worst position error", "m"), ("vel_max_mps", "worst velocity error", "m/s"),
@@ -61,18 +61,15 @@ def place_outages(spans, lengths, skip_s: float, spacing_s: float = SPACING_S) -
     todo = [("strip", L) for L in lengths] + [("turn", L) for L in lengths]
     placed, last_end = [], skip_s
     for kind, a, b in spans:
-        if not todo:
-            break
-        wanted = [k for k, (place, L) in enumerate(todo) if place == kind]
-        if not wanted:
+        k = next((k for k, (place, _) in enumerate(todo) if place == kind), None)   # the next one here
+        if k is None:
             continue
-        place, L = todo[wanted[0]]
-        mid = 0.5 * (a + b)
+        L, mid = todo[k][1], 0.5 * (a + b)
         start, end = mid - L / 2, mid + L / 2
         if start >= last_end + spacing_s:
-            placed.append({"place": place, "length_s": L, "start_s": start, "end_s": end})
+            placed.append({"place": kind, "length_s": L, "start_s": start, "end_s": end})
             last_end = end
-            todo.pop(wanted[0])
+            todo.pop(k)
     if todo:
         raise ValueError(f"the flight has no room for outages {todo}: fly longer "
                          "(trajectory.duration_s) or ask for fewer lengths")
@@ -92,9 +89,9 @@ def _lengths(text: str) -> tuple[float, ...]:
 
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
-    study_keys = {a.split("=", 1)[0]: a.split("=", 1)[1] for a in argv if a.startswith("lengths=")}
+    given = [a.partition("=")[2] for a in argv if a.startswith("lengths=")]
     argv = [a for a in argv if not a.startswith("lengths=")]
-    lengths = _lengths(study_keys["lengths"]) if study_keys else LENGTHS_S
+    lengths = _lengths(given[-1]) if given else LENGTHS_S
     base = cli.compose_spec([a for a in argv if not a.startswith("hydra.")])
     placed = place_outages(phases(base), lengths, base.skip_s)
     windows = ",".join(f"[{p['start_s']:.1f},{p['end_s']:.1f}]" for p in placed)
@@ -122,37 +119,29 @@ def summarise(outages: pd.DataFrame, placed: list[dict]) -> pd.DataFrame:
     position error (:func:`insim.analysis.statistics.paired_ratio`)."""
     mids = np.array([0.5 * (p["start_s"] + p["end_s"]) for p in placed])
     gap_mid = 0.5 * (outages.start_s + outages.end_s).to_numpy(float)
-    nearest = np.abs(gap_mid[:, None] - mids[None, :]).argmin(axis=1) if len(mids) else []
+    nearest = np.abs(gap_mid[:, None] - mids[None, :]).argmin(axis=1)
     # a gap runs from the last GNSS epoch before the outage to the first after it
     match = np.abs(gap_mid - mids[nearest]) < 2.0
-    o = outages.assign(start_key=np.asarray(nearest))[match]
-    where = dict(enumerate(placed))
+    o = outages.assign(start_key=nearest)[match]
     rows = []
     for (model, key), g in o.groupby(["model", "start_key"], sort=False):
-        p = where[key]
+        p = placed[key]
         fw = g[g["pass"] == "forward"].set_index("seed")
         sm = g[g["pass"] == "smoothed"].set_index("seed")
         seeds = fw.index.intersection(sm.index)
-        r = statistics.paired_ratio(fw.loc[seeds, "pos_max_m"].to_numpy(float),
-                      sm.loc[seeds, "pos_max_m"].to_numpy(float))
+        r = statistics.paired_ratio(fw.loc[seeds, "pos_max_m"], sm.loc[seeds, "pos_max_m"])
         for pass_, d in (("forward", fw), ("smoothed", sm)):
             row = {"model": model, "pass": pass_, "place": p["place"], "length_s": p["length_s"],
                    "start_s": p["start_s"], "n_runs": len(d)}
-            for col, _, _ in ERRORS:
-                x = d[col].to_numpy(float)
-                x = x[np.isfinite(x)]
-                lo, hi = statistics.mean_interval(x)[1:]
-                row.update({col: float(np.mean(x)) if len(x) else np.nan, f"{col}_lo": lo,
-                            f"{col}_hi": hi})
+            for col, _, _ in ERRORS:   # the mean of the finite values, its interval
+                row[col], row[f"{col}_lo"], row[f"{col}_hi"] = statistics.mean_interval(d[col])
             if pass_ == "smoothed":
                 row.update(pos_ratio=r["ratio"], pos_ratio_lo=r["ratio_lo"],
                            pos_ratio_hi=r["ratio_hi"], pos_ratio_p=r["p_no_gain"])
             rows.append(row)
-    out = pd.DataFrame(rows)
-    order = {m: i for i, m in enumerate(dict.fromkeys(outages.model))}
-    out["_m"] = out.model.map(order)
-    return out.sort_values(["_m", "place", "length_s", "pass"]).drop(columns="_m").reset_index(
-        drop=True)
+    order = {m: i for i, m in enumerate(dict.fromkeys(outages.model))}   # the models in their order
+    return pd.DataFrame(rows).sort_values(["model", "place", "length_s", "pass"], ignore_index=True,
+                                          key=lambda c: c.map(order) if c.name == "model" else c)
 
 
 def markdown(table: pd.DataFrame, spec) -> str:
@@ -164,8 +153,7 @@ def markdown(table: pd.DataFrame, spec) -> str:
                                         strict=True)]
     cols["position smoothed / forward"] = [
         "" if not np.isfinite(r) else f"{r:.2f} [{lo:.2f}, {hi:.2f}], p = {p:.1g}"
-        for r, lo, hi, p in zip(table.get("pos_ratio", np.nan), table.get("pos_ratio_lo", np.nan),
-                                table.get("pos_ratio_hi", np.nan), table.get("pos_ratio_p", np.nan),
+        for r, lo, hi, p in zip(table.pos_ratio, table.pos_ratio_lo, table.pos_ratio_hi, table.pos_ratio_p,
                                 strict=True)]
     return (f"# GNSS outages, forward against smoothed ({spec.seeds} runs)\n\n"
             "Worst error inside each outage: mean over runs [95 % BCa interval]; the ratio is "
