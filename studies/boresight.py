@@ -40,7 +40,7 @@ Production flight
 Exposures before ``metrics.skip_s`` (the filters' convergence) are left out in both flights.
 
     python studies/boresight.py                  # 6 runs (a few minutes on 2 cores)
-    python studies/boresight.py seeds=30         # full size (about 40 minutes on 2 cores)
+    python studies/boresight.py seeds=30         # full size (about 13 minutes on 2 cores)
     python studies/boresight.py seeds=10 patterns=1h,2h+x controls=0,4 pixel_sd=0.3 'models=[m12]'
 
 Study keys (``key=value``, before or among the insim overrides): ``patterns`` (comma list of
@@ -82,11 +82,11 @@ import dataclasses  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from joblib import Parallel, delayed  # noqa: E402
 
 from insim.analysis import consistency, statistics  # noqa: E402
 from insim.analysis.bundle import local, modes  # noqa: E402
@@ -109,6 +109,7 @@ TERRAIN_M = 0.0
 MISALIGNMENT_SD_DEG = (0.05, 0.05, 0.1)
 """sd of the boresight misalignment to calibrate (deg, about the camera's forward, right and
 down axes; the block generator's default, an assumed value)."""
+MISALIGNMENT_SD_RAD = tuple(math.radians(v) for v in MISALIGNMENT_SD_DEG)
 PATTERNS = {
     "1h": ((1.0,), 0, "one height, no cross strips"),
     "1h+x": ((1.0,), 2, "one height, two cross strips"),
@@ -140,11 +141,10 @@ for a class here when 95 % of its simulated flights are (:data:`CLASS_QUANTILE` 
 per-run RMSE_H at most X)."""
 CLASS_QUANTILE = 0.95
 DEFAULT_SEEDS = 6
-FULL_SEEDS = 30
 NINE = bl.control_positions(9, 2.0, 2.0)
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Options:
     """The study keys (module docstring)."""
 
@@ -175,7 +175,7 @@ def block_spec(base, pattern: str, opts: Options) -> bl.BlockSpec:
     H = p.height_m - TERRAIN_M
     heights, cross, _ = PATTERNS[pattern]
     return bl.BlockSpec(camera=CAMERA, mount=MOUNT,
-                        installation=ex.InstallationSpec(boresight_sd_rad=_rad3(MISALIGNMENT_SD_DEG),
+                        installation=ex.InstallationSpec(boresight_sd_rad=MISALIGNMENT_SD_RAD,
                                                          lever_arm_sd_m=0.0),
                         lat_deg=p.lat_deg, lon_deg=p.lon_deg, terrain_height_m=TERRAIN_M,
                         heights_m=tuple(f * H for f in heights), block_length_m=opts.block_length_m,
@@ -199,14 +199,10 @@ def calibration_scenario(base, spec: bl.BlockSpec) -> scenario.ScenarioSpec:
                                trajectory=scenario.TrajectorySpec("lines", tuple(sorted(params.items()))))
 
 
-def _rad3(deg) -> tuple:
-    return tuple(math.radians(v) for v in deg)
-
-
 def misalignment(seed: int, run: int) -> np.ndarray:
     """Run ``run``'s true boresight misalignment (3,) rad (its own stream)."""
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, MISALIGNMENT_STREAM)))
-    return rng.standard_normal(3) * np.asarray(_rad3(MISALIGNMENT_SD_DEG))
+    return rng.standard_normal(3) * np.asarray(MISALIGNMENT_SD_RAD)
 
 
 def solutions(base, sc) -> dict:
@@ -228,11 +224,9 @@ def solutions(base, sc) -> dict:
 def after(exposures: ex.Exposures, t0: float) -> ex.Exposures:
     """The exposures recorded at or after ``t0`` (s)."""
     keep = exposures.time >= t0
-    e = exposures.errors
-    errors = ex.InstallationErrors(e.boresight_error_rad, e.lever_arm_error_m, e.latency_s, e.jitter_s[keep])
-    return dataclasses.replace(exposures, time=exposures.time[keep], true_time=exposures.true_time[keep],
-                               strip=exposures.strip[keep], lla=exposures.lla[keep],
-                               vel_n=exposures.vel_n[keep], rph=exposures.rph[keep], errors=errors)
+    arrays = {f: getattr(exposures, f)[keep] for f in ("time", "true_time", "strip", "lla", "vel_n", "rph")}
+    errors = dataclasses.replace(exposures.errors, jitter_s=exposures.errors.jitter_s[keep])
+    return dataclasses.replace(exposures, **arrays, errors=errors)
 
 
 def with_control(lb: local.LocalBlock, n_control: int) -> local.LocalBlock:
@@ -276,23 +270,35 @@ def _timing_row(block: str, mode: str, lb, n_control: int, wall: float, cpu: flo
             "n_points": len(lb.points), "n_control": n_control, "wall_s": wall, "cpu_s": cpu}
 
 
-def calibration_task(base, pattern: str, bspec: bl.BlockSpec, cal: scenario.ScenarioSpec, run: int,
-                     opts: Options) -> dict:
-    """One run of one pattern's calibration flight (module docstring): ``rows`` (one per
-    control layout, pixel noise, model and pass), ``timing``, ``estimates`` ((control,
-    pixel noise, model, pass) -> the boresight estimate, rad)."""
-    rr = CALIBRATION_RUN_OFFSET + run
-    sc = scenario.build(cal, base.seed, rr, rate_hz=base.rate_hz)
-    sols = solutions(base, sc)
+def _flight(base, spec: scenario.ScenarioSpec, rr: int, run: int, trigger: ex.TriggerSpec):
+    """Run ``rr`` of the scenario ``spec`` with run ``run``'s misalignment: ``(delta,
+    exposures, navs, rng)`` (the misalignment, rad; the exposures after ``metrics.skip_s``;
+    (model, pass) -> the solution's poses at them; the generator of the ground and image
+    points), or None if every model diverged or fewer than two exposures remain."""
+    sols = solutions(base, scenario.build(spec, base.seed, rr, rate_hz=base.rate_hz))
     delta = misalignment(base.seed, run)
     inst = ex.InstallationSpec(boresight_error_rad=tuple(delta), lever_arm_sd_m=0.0)
-    trig = ex.TriggerSpec(forward_overlap=bspec.forward_overlap, terrain_height_m=TERRAIN_M)
-    exposures = after(scenario.build_exposures(cal, base.seed, rr, CAMERA, MOUNT, trig, inst), base.skip_s)
-    rows, timing, estimates = [], [], {}
+    exposures = scenario.build_exposures(spec, base.seed, rr, CAMERA, MOUNT, trigger, inst)
+    exposures = after(exposures, base.skip_s)
     if not sols or len(exposures) < 2:
-        return {"rows": rows, "timing": timing, "estimates": estimates}
+        return None
     rng = np.random.default_rng(np.random.SeedSequence(base.seed, spawn_key=(rr, BLOCK_STREAM)))
     navs = {k: local.navigation_from_solution(s, exposures.time) for k, s in sols.items()}
+    return delta, exposures, navs, rng
+
+
+def calibration_task(base, pattern: str, bspec: bl.BlockSpec, cal: scenario.ScenarioSpec, run: int,
+                     opts: Options) -> tuple[list, list, dict]:
+    """One run of one pattern's calibration flight (module docstring): ``(rows, timing,
+    estimates)``: one row per control layout, pixel noise, model and pass; the adjustments'
+    cost; (pattern, model, pass) -> the boresight estimate (rad) at ``apply_control`` and
+    ``apply_pixel_sd``."""
+    trig = ex.TriggerSpec(forward_overlap=bspec.forward_overlap, terrain_height_m=TERRAIN_M)
+    flown = _flight(base, cal, CALIBRATION_RUN_OFFSET + run, run, trig)
+    if flown is None:
+        return [], [], {}
+    delta, exposures, navs, rng = flown
+    rows, timing, estimates = [], [], {}
     block = bl.flown_block(bspec, exposures, rng, navigation=next(iter(navs.values())))
     state = copy.deepcopy(rng)
     for px in opts.pixel_sd:
@@ -308,11 +314,11 @@ def calibration_task(base, pattern: str, bspec: bl.BlockSpec, cal: scenario.Scen
                     rows.append({**row, "note": " ".join(str(e).split())})
                     continue
                 res = mc.results["iso"]
-                est = res.boresight_rad
-                estimates[(c, px, model, pass_)] = est
+                if (c, px) == (opts.apply_control, opts.apply_pixel_sd):
+                    estimates[(pattern, model, pass_)] = res.boresight_rad
                 row.update(n_control_used=int(r.n_control), n_check=int(r.n_check), sigma0=r.sigma0,
                            nees=r.nees_boresight,
-                           nees_common=modes.nees(est - delta, res.cov_boresight + ins_cov),
+                           nees_common=modes.nees(res.boresight_rad - delta, res.cov_boresight + ins_cov),
                            check_rmse_r_m=r.rmse_r_m, check_rmse_z_m=r.rmse_z_m,
                            time_s=wall, cpu_s=cpu, note=r.note)
                 for i, a in enumerate("xyz"):
@@ -323,7 +329,7 @@ def calibration_task(base, pattern: str, bspec: bl.BlockSpec, cal: scenario.Scen
                     row[f"truth_{a}_deg"] = math.degrees(delta[i])
                 rows.append(row)
                 timing.append(_timing_row(f"calibration {pattern}", "iso", lb, c, wall, cpu))
-    return {"rows": rows, "timing": timing, "estimates": estimates}
+    return rows, timing, estimates
 
 
 def _score_row(err, gsd: float) -> dict:
@@ -332,62 +338,51 @@ def _score_row(err, gsd: float) -> dict:
         "n_check": len(err), "gsd_m": gsd}
 
 
-def production_task(base, run: int, estimates: dict, opts: Options) -> dict:
-    """One run of the production flight (module docstring): ``rows`` (one per mode, model
-    and pass) and ``timing``. ``estimates``: (pattern, model, pass) -> the calibrated
-    boresight (rad) of this run."""
-    sc = scenario.build(base.scenario, base.seed, run, rate_hz=base.rate_hz)
-    sols = solutions(base, sc)
-    delta = misalignment(base.seed, run)
-    inst = ex.InstallationSpec(boresight_error_rad=tuple(delta), lever_arm_sd_m=0.0)
-    trig = ex.TriggerSpec(terrain_height_m=TERRAIN_M)
-    exposures = after(scenario.build_exposures(base.scenario, base.seed, run, CAMERA, MOUNT, trig, inst),
-                      base.skip_s)
-    rows: list[dict] = []
-    timing: list[dict] = []
-    if not sols or len(exposures) < 2:
-        return {"rows": rows, "timing": timing}
-    rng = np.random.default_rng(np.random.SeedSequence(base.seed, spawn_key=(run, BLOCK_STREAM)))
-    navs = {k: local.navigation_from_solution(s, exposures.time) for k, s in sols.items()}
+def _adjusted_row(r: pd.Series) -> dict:
+    """The check-point scores of an adjustment's row of :func:`insim.analysis.bundle.modes.compare_modes`."""
+    return {"rmse_x_m": r.rmse_x_m, "rmse_y_m": r.rmse_y_m, "rmse_r_m": r.rmse_r_m, "rmse_z_m": r.rmse_z_m,
+            "n_check": int(r.n_check), "gsd_m": r.gsd_m, "sigma0": r.sigma0}
+
+
+def production_task(base, run: int, estimates: dict, opts: Options) -> tuple[list, list]:
+    """One run of the production flight (module docstring): ``(rows, timing)``, one row per
+    mode, model and pass. ``estimates``: (pattern, model, pass) -> the calibrated boresight
+    (rad) of this run."""
+    flown = _flight(base, base.scenario, run, run, ex.TriggerSpec(terrain_height_m=TERRAIN_M))
+    if flown is None:
+        return [], []
+    delta, exposures, navs, rng = flown
+    rows, timing = [], []
     block = bl.flight_block(exposures, rng, n_control=9, check_grid=PRODUCTION_CHECK_GRID,
                             tie_spacing_m=opts.tie_spacing_m, navigation=next(iter(navs.values())))
     state = copy.deepcopy(rng)
-    px = opts.production_pixel_sd
-
-    def bore(err_rad) -> dict:
-        return {f"bore_err_{a}_deg": math.degrees(err_rad[i]) for i, a in enumerate("xyz")}
-
     for k, ((model, pass_), nav) in enumerate(navs.items()):
-        lb = local.simulate_photos(dataclasses.replace(block, navigation=nav), copy.deepcopy(state), px)
+        lb = local.simulate_photos(dataclasses.replace(block, navigation=nav), copy.deepcopy(state),
+                                   opts.production_pixel_sd)
         head = {"model": model, "pass": pass_, "seed": run, "n_exposures": lb.n_exposures}
-        t0 = time.perf_counter()
-        rows.append({**head, "mode": "dg", "calibration": "nominal", **_score_row(
-            modes.direct_georeferencing(lb), lb.gsd_m), **bore(-delta), "time_s": time.perf_counter() - t0})
-        for pattern in opts.patterns:
-            est = estimates.get((pattern, model, pass_))
-            if est is None:
-                continue
+        dg = [("nominal", None)] + [(p, estimates[(p, model, pass_)]) for p in opts.patterns
+                                    if (p, model, pass_) in estimates]
+        for calibration, est in dg:  # the nominal boresight, then each pattern's calibrated one
             t0 = time.perf_counter()
-            err = modes.direct_georeferencing(lb, mount=MOUNT.perturbed(est))
-            rows.append({**head, "mode": "dg", "calibration": pattern, **_score_row(err, lb.gsd_m),
-                         **bore(est - delta), "time_s": time.perf_counter() - t0})
+            err = modes.direct_georeferencing(lb, mount=None if est is None else MOUNT.perturbed(est))
+            bore = -delta if est is None else est - delta
+            rows.append({**head, "mode": "dg", "calibration": calibration, **_score_row(err, lb.gsd_m),
+                         **{f"bore_err_{a}_deg": math.degrees(bore[i]) for i, a in enumerate("xyz")},
+                         "time_s": time.perf_counter() - t0})
         for c in opts.iso_controls:
             r, _, wall, cpu = _timed_modes(with_control(lb, c), ("iso",), iso_control=c > 0)
-            rows.append({**head, "mode": "iso", "calibration": f"{c} control", "rmse_x_m": r.rmse_x_m,
-                         "rmse_y_m": r.rmse_y_m, "rmse_r_m": r.rmse_r_m, "rmse_z_m": r.rmse_z_m,
-                         "n_check": int(r.n_check), "gsd_m": r.gsd_m, "sigma0": r.sigma0,
+            rows.append({**head, "mode": "iso", "calibration": f"{c} control", **_adjusted_row(r),
                          "nees": r.nees_boresight,
                          **{f"bore_err_{a}_deg": r[f"boresight_{a}_err_deg"] for a in "xyz"},
                          **{f"bore_sd_{a}_deg": r[f"boresight_{a}_sd_deg"] for a in "xyz"}, "time_s": wall})
             timing.append(_timing_row("production", "iso", lb, c, wall, cpu))
         if k == 0:  # AT sees no GNSS/INS: one adjustment per run serves every model and pass
             r, _, wall, cpu = _timed_modes(with_control(lb, opts.production_control), ("at",))
-            at = {"mode": "at", "calibration": f"{opts.production_control} control", "rmse_x_m": r.rmse_x_m,
-                  "rmse_y_m": r.rmse_y_m, "rmse_r_m": r.rmse_r_m, "rmse_z_m": r.rmse_z_m,
-                  "n_check": int(r.n_check), "gsd_m": r.gsd_m, "sigma0": r.sigma0, "time_s": wall}
+            at = {"mode": "at", "calibration": f"{opts.production_control} control", **_adjusted_row(r),
+                  "time_s": wall}
             timing.append(_timing_row("production", "at", lb, opts.production_control, wall, cpu))
         rows.append({**head, **at})
-    return {"rows": rows, "timing": timing}
+    return rows, timing
 
 
 # -- running ------------------------------------------------------------------------------------
@@ -395,16 +390,9 @@ def _parallel(fn, jobs: list[tuple], n_jobs: int, progress, what: str) -> list:
     """``fn(*job)`` for every job, in order, on ``n_jobs`` processes (in this one for 1)."""
     t0 = time.perf_counter()
     out = []
-    if n_jobs <= 1 or len(jobs) <= 1:
-        results = (fn(*j) for j in jobs)
-    else:
-        from joblib import Parallel, delayed
-
-        results = Parallel(n_jobs=min(n_jobs, len(jobs)), return_as="generator")(
-            delayed(fn)(*j) for j in jobs)
-    for i, r in enumerate(results):
+    for r in Parallel(n_jobs=min(n_jobs, len(jobs)), return_as="generator")(delayed(fn)(*j) for j in jobs):
         out.append(r)
-        progress(f"{PROG}: {what} {i + 1}/{len(jobs)} ({time.perf_counter() - t0:.0f} s)")
+        progress(f"{PROG}: {what} {len(out)}/{len(jobs)} ({time.perf_counter() - t0:.0f} s)")
     return out
 
 
@@ -420,14 +408,11 @@ def run(base, out_dir: Path, opts: Options = Options(), figures: bool | None = N
     cals = {p: calibration_scenario(base, s) for p, s in specs.items()}
     jobs = [(base, p, specs[p], cals[p], r, opts) for p in opts.patterns for r in range(base.seeds)]
     got = _parallel(calibration_task, jobs, n_jobs, progress, "calibration flights")
-    cal_rows = [row for g in got for row in g["rows"]]
-    timing = [row for g in got for row in g["timing"]]
+    timing = [row for _, t, _ in got for row in t]
     per_run: dict[int, dict] = {r: {} for r in range(base.seeds)}
-    for (_, p, _, _, r, _), g in zip(jobs, got, strict=True):
-        for (c, px, model, pass_), est in g["estimates"].items():
-            if c == opts.apply_control and px == opts.apply_pixel_sd:
-                per_run[r][(p, model, pass_)] = est
-    runs_cal = pd.DataFrame(cal_rows)
+    for job, (_, _, estimates) in zip(jobs, got, strict=True):
+        per_run[job[4]].update(estimates)
+    runs_cal = pd.DataFrame([row for rows, _, _ in got for row in rows])
     storage.write_csv(runs_cal, out_dir / "runs_calibration.csv")
     cal_table = calibration_table(runs_cal)
     storage.write_csv(cal_table, out_dir / "calibration.csv")
@@ -435,28 +420,27 @@ def run(base, out_dir: Path, opts: Options = Options(), figures: bool | None = N
     if opts.production:
         got = _parallel(production_task, [(base, r, per_run[r], opts) for r in range(base.seeds)], n_jobs,
                         progress, "production flights")
-        runs_modes = pd.DataFrame([row for g in got for row in g["rows"]])
-        timing += [row for g in got for row in g["timing"]]
+        runs_modes = pd.DataFrame([row for rows, _ in got for row in rows])
+        timing += [row for _, t in got for row in t]
         storage.write_csv(runs_modes, out_dir / "runs_modes.csv")
         mode_table = modes_table(runs_modes, base.models)
         storage.write_csv(mode_table, out_dir / "modes.csv")
     tim = timing_table(pd.DataFrame(timing))
     storage.write_csv(tim, out_dir / "timing.csv")
     seconds = time.perf_counter() - t_start
-    text_cal = calibration_markdown(cal_table, base, opts)
-    (out_dir / "calibration.md").write_text(text_cal)
-    text_modes = modes_markdown(mode_table, cal_table, base, opts) if mode_table is not None else ""
-    if text_modes:
-        (out_dir / "modes.md").write_text(text_modes)
-    text_time = timing_markdown(tim, seconds, base)
-    (out_dir / "timing.md").write_text(text_time)
+    texts = {"calibration": calibration_markdown(cal_table, opts),
+             "modes": modes_markdown(mode_table, opts) if mode_table is not None else "",
+             "timing": timing_markdown(tim, seconds, base)}
+    for name, text in texts.items():
+        if text:
+            (out_dir / f"{name}.md").write_text(text)
     if base.figures if figures is None else figures:
         for model in dict.fromkeys(cal_table.model):
             plots.save(control_figure(cal_table, model, opts),
                        out_dir / "figures" / f"boresight_vs_control_{model}")
         if mode_table is not None:
             plots.save(ground_figure(mode_table), out_dir / "figures" / "ground_rmse")
-    progress("\n".join([text_cal, text_modes, text_time]))
+    progress("\n".join(texts.values()))
     return {"calibration": cal_table, "modes": mode_table, "timing": tim, "runs_calibration": runs_cal,
             "runs_modes": runs_modes, "seconds": seconds}
 
@@ -466,9 +450,12 @@ def _rmse(x) -> tuple[float, float, float]:
     """RMS of ``x`` over the runs with its 95 % interval (the BCa interval of the mean square,
     square-rooted)."""
     m, lo, hi = statistics.mean_interval(np.square(np.asarray(x, float)))
-    def root(v):
-        return math.sqrt(v) if np.isfinite(v) else math.nan
-    return root(m), root(lo), root(hi)
+    return tuple(math.sqrt(v) if np.isfinite(v) else math.nan for v in (m, lo, hi))
+
+
+def _rms(x: pd.Series) -> float:
+    """RMS of ``x`` over the runs (NaN left out)."""
+    return float(np.sqrt(np.mean(x ** 2)))
 
 
 CAL_KEYS = ["pattern", "n_control", "pixel_sd", "model", "pass"]
@@ -477,7 +464,7 @@ CAL_KEYS = ["pattern", "n_control", "pixel_sd", "model", "pass"]
 def calibration_table(runs: pd.DataFrame) -> pd.DataFrame:
     """calibration.csv (module docstring) from the per-run rows."""
     out = []
-    ok = runs[np.isfinite(runs.get("nees", pd.Series(np.nan, index=runs.index)))] if len(runs) else runs
+    ok = runs[np.isfinite(runs.get("nees", pd.Series(np.nan, index=runs.index)))]
     for key, g in ok.groupby(CAL_KEYS, sort=False):
         row = dict(zip(CAL_KEYS, key, strict=True))
         n = len(g)
@@ -486,12 +473,12 @@ def calibration_table(runs: pd.DataFrame) -> pd.DataFrame:
         worst_hi = 0.0
         for a in "xyz":
             r, lo, hi = _rmse(g[f"err_{a}_deg"])
-            sd = float(np.sqrt(np.mean(g[f"sd_{a}_deg"] ** 2)))
+            sd = _rms(g[f"sd_{a}_deg"])
             row.update({f"mean_{a}_deg": float(g[f"err_{a}_deg"].mean()), f"rmse_{a}_deg": r,
                         f"rmse_{a}_lo_deg": lo, f"rmse_{a}_hi_deg": hi, f"sd_{a}_deg": sd,
                         f"rmse_over_sd_{a}": r / sd if sd > 0 else math.nan,
-                        f"ins_rmse_{a}_deg": float(np.sqrt(np.mean(g[f"ins_{a}_deg"] ** 2))),
-                        f"ins_sd_{a}_deg": float(np.sqrt(np.mean(g[f"ins_sd_{a}_deg"] ** 2)))})
+                        f"ins_rmse_{a}_deg": _rms(g[f"ins_{a}_deg"]),
+                        f"ins_sd_{a}_deg": _rms(g[f"ins_sd_{a}_deg"])})
             worst_hi = max(worst_hi, hi if np.isfinite(hi) else math.inf)
         errs = np.abs(g[[f"err_{a}_deg" for a in "xyz"]].to_numpy(float))
         row["within_target"] = float(np.mean(np.all(errs <= TARGET_DEG, axis=1)))
@@ -502,27 +489,21 @@ def calibration_table(runs: pd.DataFrame) -> pd.DataFrame:
                    nees_above_chi2_95=float(np.mean(nees > consistency.chi2_quantile(0.95, 3))),
                    sigma0=float(g.sigma0.mean()), rmse_max_deg=max(row[f"rmse_{a}_deg"] for a in "xyz"),
                    rmse_max_hi_deg=worst_hi, calibrated=bool(worst_hi <= TARGET_DEG),
-                   check_rmse_r_cm=100 * float(np.sqrt(np.mean(g.check_rmse_r_m ** 2))),
+                   check_rmse_r_cm=100 * _rms(g.check_rmse_r_m),
                    time_s=float(g.time_s.median()))
         out.append(row)
     return pd.DataFrame(out)
 
 
-def _interval(x) -> tuple[float, float, float]:
-    return statistics.mean_interval(np.asarray(x, float))
-
-
 def modes_table(runs: pd.DataFrame, models) -> pd.DataFrame:
     """modes.csv (module docstring) from the per-run rows."""
     out = []
-    order = {"dg": 0, "iso": 1, "at": 2}
-    runs = runs.assign(_o=runs["mode"].map(order))
     for (mode, calib, model, pass_), g in runs.groupby(["mode", "calibration", "model", "pass"], sort=False):
         row = {"mode": mode, "calibration": calib, "model": model, "pass": pass_, "n_runs": len(g),
                "n_check": int(g.n_check.median()), "gsd_cm": 100 * float(g.gsd_m.median())}
-        for q in ("x", "y", "r", "z"):
-            m, lo, hi = _interval(100 * g[f"rmse_{q}_m"])
-            gm, glo, ghi = _interval(g[f"rmse_{q}_m"] / g.gsd_m)
+        for q in "xyrz":
+            m, lo, hi = statistics.mean_interval(100 * g[f"rmse_{q}_m"])
+            gm, glo, ghi = statistics.mean_interval(g[f"rmse_{q}_m"] / g.gsd_m)
             row.update({f"rmse_{q}_cm": m, f"rmse_{q}_lo_cm": lo, f"rmse_{q}_hi_cm": hi,
                         f"rmse_{q}_gsd": gm, f"rmse_{q}_lo_gsd": glo, f"rmse_{q}_hi_gsd": ghi})
         r_cm = 100 * g.rmse_r_m.to_numpy(float)
@@ -530,19 +511,15 @@ def modes_table(runs: pd.DataFrame, models) -> pd.DataFrame:
         met = [c for c in ASPRS_CLASSES_CM if p95 <= c]
         row.update(rmse_r_p95_cm=p95, rmse_r_max_cm=float(np.max(r_cm)),
                    asprs_class_cm=met[0] if met else math.nan)
-        for a in "xyz":
-            col = f"bore_err_{a}_deg"
-            has = col in g and g[col].notna().any()
-            row[f"bore_rmse_{a}_deg"] = float(np.sqrt(np.mean(g[col] ** 2))) if has else math.nan
-        row["anees"] = float(g.nees.mean() / 3) if "nees" in g and g.nees.notna().any() else math.nan
+        row.update({f"bore_rmse_{a}_deg": _rms(g[f"bore_err_{a}_deg"]) for a in "xyz"})  # NaN for AT
+        row["anees"] = float(g.nees.mean() / 3) if "nees" in g else math.nan
         row["time_s"] = float(g.time_s.median())
-        row["_o"] = order[mode]
         out.append(row)
     df = pd.DataFrame(out)
-    mo = {m: i for i, m in enumerate(models)}
-    co = {c: i for i, c in enumerate(["nominal", *PATTERNS])}
-    return df.assign(_m=df.model.map(mo), _p=df["pass"].map({"forward": 0, "smoothed": 1}),
-                     _c=df.calibration.map(lambda c: co.get(c, len(co)))) \
+    calibrations = {c: i for i, c in enumerate(["nominal", *PATTERNS])}
+    return df.assign(_o=df["mode"].map({"dg": 0, "iso": 1, "at": 2}), _p=df["pass"].map(PASSES.index),
+                     _m=df.model.map({m: i for i, m in enumerate(models)}),
+                     _c=df.calibration.map(lambda c: calibrations.get(c, len(calibrations)))) \
         .sort_values(["_o", "_c", "calibration", "_m", "_p"], kind="stable") \
         .drop(columns=["_o", "_m", "_p", "_c"]).reset_index(drop=True)
 
@@ -551,19 +528,20 @@ def timing_table(t: pd.DataFrame) -> pd.DataFrame:
     """timing.csv: per block and mode, the median size and cost of its adjustments."""
     if t.empty:
         return t
-    rows = []
-    for (blk, mode), g in t.groupby(["block", "mode"], sort=False):
-        rows.append({"block": blk, "mode": mode, "n_adjustments": len(g),
-                     "n_exposures": int(g.n_exposures.median()),
-                     "n_image_points": int(g.n_image_points.median()),
-                     "n_points": int(g.n_points.median()), "wall_s": float(g.wall_s.median()),
-                     "wall_min_s": float(g.wall_s.min()), "wall_max_s": float(g.wall_s.max()),
-                     "cpu_s": float(g.cpu_s.median()),
-                     "ms_per_exposure": 1e3 * float(g.wall_s.median()) / max(int(g.n_exposures.median()), 1)})
-    return pd.DataFrame(rows)
+    out = t.groupby(["block", "mode"], sort=False).agg(
+        n_adjustments=("wall_s", "size"), n_exposures=("n_exposures", "median"),
+        n_image_points=("n_image_points", "median"), n_points=("n_points", "median"),
+        wall_s=("wall_s", "median"), wall_min_s=("wall_s", "min"), wall_max_s=("wall_s", "max"),
+        cpu_s=("cpu_s", "median")).reset_index()
+    sizes = ["n_exposures", "n_image_points", "n_points"]
+    out[sizes] = out[sizes].astype(int)
+    return out.assign(ms_per_exposure=1e3 * out.wall_s / out.n_exposures.clip(lower=1))
 
 
-def _ci(v, lo, hi, fmt=".3g") -> str:
+def _ci(r, stem: str, unit: str, fmt: str = ".3g", scale: float = 1.0) -> str:
+    """``scale`` times a table row's ``<stem>_<unit>`` with its 95 % interval ``<stem>_lo_<unit>``,
+    ``<stem>_hi_<unit>`` (none if the bounds are NaN)."""
+    v, lo, hi = (scale * r[f"{stem}{b}_{unit}"] for b in ("", "_lo", "_hi"))
     if not np.isfinite(lo):
         return f"{v:{fmt}}"
     return f"{v:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]"
@@ -590,14 +568,13 @@ def calibrated_answer(cal: pd.DataFrame) -> list[str]:
     return lines
 
 
-def calibration_markdown(cal: pd.DataFrame, base, opts: Options) -> str:
+def calibration_markdown(cal: pd.DataFrame, opts: Options) -> str:
     n = int(cal.n_runs.max()) if len(cal) else 0
     show = pd.DataFrame({
         "pattern": cal.pattern, "control": cal.n_control, "px": cal.pixel_sd,
         "model": [report.label(m, p) for m, p in zip(cal.model, cal["pass"], strict=True)],
         "exp.": cal.n_exposures,
-        **{f"RMSE {a} [mdeg]": [_ci(1e3 * r[f"rmse_{a}_deg"], 1e3 * r[f"rmse_{a}_lo_deg"],
-                                    1e3 * r[f"rmse_{a}_hi_deg"], ".2f") for _, r in cal.iterrows()]
+        **{f"RMSE {a} [mdeg]": [_ci(r, f"rmse_{a}", "deg", ".2f", 1e3) for _, r in cal.iterrows()]
            for a in "xyz"},
         **{f"sd {a} [mdeg]": [f"{1e3 * v:.3f}" for v in cal[f"sd_{a}_deg"]] for a in "xyz"},
         "INS-implied RMSE x/y/z [mdeg]": [
@@ -630,27 +607,19 @@ def calibration_markdown(cal: pd.DataFrame, base, opts: Options) -> str:
 def modes_answer(mt: pd.DataFrame, model: str = "m12", pass_: str = "smoothed") -> list[str]:
     """Does ``model``'s ``pass_`` need ISO for an ASPRS horizontal class (module docstring)?"""
     g = mt[(mt.model == model) & (mt["pass"] == pass_)]
-    if g.empty:
-        return []
-    out = []
-    for _, r in g.iterrows():
-        cls = f"{r.asprs_class_cm:g}-cm" if np.isfinite(r.asprs_class_cm) else "none tested"
-        out.append(f"- {r['mode'].upper()} ({r.calibration}): RMSE_H "
-                   f"{_ci(r.rmse_r_cm, r.rmse_r_lo_cm, r.rmse_r_hi_cm)} cm, RMSE_z "
-                   f"{_ci(r.rmse_z_cm, r.rmse_z_lo_cm, r.rmse_z_hi_cm)} cm, 95 % of the flights within "
-                   f"{r.rmse_r_p95_cm:.3g} cm: class {cls}")
-    return out
+    return [f"- {r['mode'].upper()} ({r.calibration}): RMSE_H {_ci(r, 'rmse_r', 'cm')} cm, RMSE_z "
+            f"{_ci(r, 'rmse_z', 'cm')} cm, 95 % of the flights within {r.rmse_r_p95_cm:.3g} cm: class "
+            + (f"{r.asprs_class_cm:g}-cm" if np.isfinite(r.asprs_class_cm) else "none tested")
+            for _, r in g.iterrows()]
 
 
-def modes_markdown(mt: pd.DataFrame, cal: pd.DataFrame, base, opts: Options) -> str:
+def modes_markdown(mt: pd.DataFrame, opts: Options) -> str:
     n = int(mt.n_runs.max()) if len(mt) else 0
     show = pd.DataFrame({
         "mode": mt["mode"].str.upper(), "boresight / control": mt.calibration,
         "model": [report.label(m, p) for m, p in zip(mt.model, mt["pass"], strict=True)],
-        "RMSE_r [cm]": [_ci(r.rmse_r_cm, r.rmse_r_lo_cm, r.rmse_r_hi_cm) for _, r in mt.iterrows()],
-        "RMSE_z [cm]": [_ci(r.rmse_z_cm, r.rmse_z_lo_cm, r.rmse_z_hi_cm) for _, r in mt.iterrows()],
-        "RMSE_r [GSD]": [_ci(r.rmse_r_gsd, r.rmse_r_lo_gsd, r.rmse_r_hi_gsd) for _, r in mt.iterrows()],
-        "RMSE_z [GSD]": [_ci(r.rmse_z_gsd, r.rmse_z_lo_gsd, r.rmse_z_hi_gsd) for _, r in mt.iterrows()],
+        **{f"RMSE_{q} [{name}]": [_ci(r, f"rmse_{q}", unit) for _, r in mt.iterrows()]
+           for name, unit in (("cm", "cm"), ("GSD", "gsd")) for q in "rz"},
         "RMSE_r 95th pct [cm]": [f"{v:.3g}" for v in mt.rmse_r_p95_cm],
         "ASPRS class": [f"{c:g}-cm" if np.isfinite(c) else "-" for c in mt.asprs_class_cm],
         "ANEES (ISO)": [f"{v:.3g}" if np.isfinite(v) else "-" for v in mt.anees],
