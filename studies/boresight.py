@@ -386,6 +386,11 @@ def production_task(base, run: int, estimates: dict, opts: Options) -> tuple[lis
 
 
 # -- running ------------------------------------------------------------------------------------
+def _workers(base) -> int:
+    """The study's processes: ``n_jobs``, or every core for ``n_jobs=-1``."""
+    return base.n_jobs if base.n_jobs > 0 else os.cpu_count() or 1
+
+
 def _parallel(fn, jobs: list[tuple], n_jobs: int, progress, what: str) -> list:
     """``fn(*job)`` for every job, in order, on ``n_jobs`` processes (in this one for 1)."""
     t0 = time.perf_counter()
@@ -403,7 +408,7 @@ def run(base, out_dir: Path, opts: Options = Options(), figures: bool | None = N
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
     check_options(base, opts)
-    n_jobs = max(1, base.n_jobs)
+    n_jobs = _workers(base)
     specs = {p: block_spec(base, p, opts) for p in opts.patterns}
     cals = {p: calibration_scenario(base, s) for p, s in specs.items()}
     jobs = [(base, p, specs[p], cals[p], r, opts) for p in opts.patterns for r in range(base.seeds)]
@@ -641,8 +646,8 @@ def modes_markdown(mt: pd.DataFrame, opts: Options) -> str:
 
 def timing_markdown(t: pd.DataFrame, seconds: float, base) -> str:
     lines = ["# Cost of the adjustments\n",
-             f"Wall time of the study {seconds:.0f} s on {os.cpu_count()} cores ({base.n_jobs} workers, one "
-             "BLAS thread each). Per block and mode: median size and median (min-max) wall time of one "
+             f"Wall time of the study {seconds:.0f} s on {os.cpu_count()} cores ({_workers(base)} workers, "
+             "one BLAS thread each). Per block and mode: median size and median (min-max) wall time of one "
              "adjustment (problem set-up, solve, covariance of the calibration), and its CPU time.\n"]
     if t.empty:
         return "\n".join(lines)

@@ -92,8 +92,12 @@ def main(argv=None):
     given = [a.partition("=")[2] for a in argv if a.startswith("lengths=")]
     argv = [a for a in argv if not a.startswith("lengths=")]
     lengths = _lengths(given[-1]) if given else LENGTHS_S
-    base = cli.compose_spec([a for a in argv if not a.startswith("hydra.")])
-    placed = place_outages(phases(base), lengths, base.skip_s)
+    with cli.one_line_errors():  # a bad key, or lengths the flight cannot hold: one line
+        base = cli.compose_spec([a for a in argv if not a.startswith("hydra.")])
+        try:
+            placed = place_outages(phases(base), lengths, base.skip_s)
+        except ValueError as e:
+            cli.error(f"`lengths`: {e}")
     windows = ",".join(f"[{p['start_s']:.1f},{p['end_s']:.1f}]" for p in placed)
     argv += [f"gnss.outages=[{windows}]", "smoother=true"]
 

@@ -335,6 +335,9 @@ def test_an_unreachable_dask_scheduler_is_one_line_and_quick(tmp_path):
     ("memory.py", ["-1"], "memory: error: `hours`: each must be a number of hours in (0, 48], got '-1'"),
     ("memory.py", ["49"], "memory: error: `hours`: each must be a number of hours in (0, 48], got '49'"),
     ("smoother_outages.py", ["lengths=abc"], "insim: error: `lengths`: must be a comma-separated list"),
+    ("smoother_outages.py", ["seeds=-1"], "insim: error: `seeds`: must be at least 1, got -1"),
+    ("smoother_outages.py", ["lengths=500", "trajectory.duration_s=600"],
+     "insim: error: `lengths`: the flight has no room for outages"),
 ])
 def test_the_studies_refuse_bad_arguments_in_one_line(script, args, message):
     r = subprocess.run([sys.executable, str(ROOT / "studies" / script), *args], capture_output=True,
