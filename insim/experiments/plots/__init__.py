@@ -19,7 +19,6 @@ from .flight import stored_track, trajectory_figure
 from .panels import closure_figure, components_figure, normalised_figure, per_model_figure, sigma_figure
 from .study import (
     DIST_METRICS,
-    ERROR_FIGURES,
     SENSOR_FIGURES,
     distribution_figure,
     draw,
@@ -29,12 +28,9 @@ from .study import (
     nees_figure,
     passes_figure,
     passes_figure_jobs,
-    passes_figures,
-    run_figure_jobs,
     study_figure_jobs,
     study_figures,
     study_turns,
-    table_figure_jobs,
 )
 from .style import (
     FRD,
@@ -60,12 +56,10 @@ from .style import (
     turn_spans,
 )
 
-__all__ = ["DIST_METRICS", "ERROR_FIGURES", "FRD", "GAP_COLOR", "MODEL_COLORS", "NED", "RPH",
-           "SENSOR_FIGURES", "STYLE", "TURN_COLOR", "Figure", "break_at_gaps", "closure_figure",
-           "components_figure", "distribution_figure", "draw", "envelope", "figure_grid", "figure_workers",
-           "fill_band", "frozen",
-           "inside", "model_color", "model_figure_jobs", "model_figures", "nees_figure",
-           "normalised_figure", "passes_figure", "passes_figure_jobs", "passes_figures",
-           "per_model_figure", "run_figure_jobs", "save", "shade_gaps", "shade_spans", "shade_turns",
-           "sigma_figure", "stored_track", "study_figure_jobs", "study_figures", "study_turns",
-           "table_figure_jobs", "thin", "thin_band", "trajectory_figure", "turn_spans"]
+__all__ = ["DIST_METRICS", "FRD", "GAP_COLOR", "MODEL_COLORS", "NED", "RPH", "SENSOR_FIGURES", "STYLE",
+           "TURN_COLOR", "Figure", "break_at_gaps", "closure_figure", "components_figure",
+           "distribution_figure", "draw", "envelope", "figure_grid", "figure_workers", "fill_band", "frozen",
+           "inside", "model_color", "model_figure_jobs", "model_figures", "nees_figure", "normalised_figure",
+           "passes_figure", "passes_figure_jobs", "per_model_figure", "save", "shade_gaps", "shade_spans",
+           "shade_turns", "sigma_figure", "stored_track", "study_figure_jobs", "study_figures",
+           "study_turns", "thin", "thin_band", "trajectory_figure", "turn_spans"]

@@ -30,6 +30,7 @@ def trajectory_figure(t: np.ndarray, lla: np.ndarray, title: str = "Survey fligh
     with their number; the mean height and its range in the title, and an inset of the
     height when it varies by more than :data:`HEIGHT_INSET_M`."""
     t = np.asarray(t, float)
+    gaps = np.asarray(gaps if gaps is not None else [], float).reshape(-1, 2)
     ned = earth.lla_difference_ned(lla, lla[0]) / 1e3
     east, north = ned[:, 1], ned[:, 0]
     fig, ax = figure_grid(1, 1, height=4.6, width=6.0, sharex=False)
@@ -39,7 +40,7 @@ def trajectory_figure(t: np.ndarray, lla: np.ndarray, title: str = "Survey fligh
     fig.colorbar(sc, ax=a, label="time from start [min]", shrink=0.8)
     a.plot(east[0], north[0], "^", ms=8, mfc="w", mec="k", label="start", zorder=5)
     a.plot(east[-1], north[-1], "s", ms=7, mfc="k", mec="k", label="end", zorder=5)
-    for i, (g0, g1) in enumerate(np.asarray(gaps if gaps is not None else [], float).reshape(-1, 2)):
+    for i, (g0, g1) in enumerate(gaps):
         w = (t >= g0) & (t <= g1)
         if not w.any():
             continue
@@ -53,11 +54,9 @@ def trajectory_figure(t: np.ndarray, lla: np.ndarray, title: str = "Survey fligh
     a.set_ylabel("north [km]")
     a.set_aspect("equal", adjustable="datalim")
     h = lla[:, 2]
-    n_gaps = len(np.asarray(gaps if gaps is not None else [], float).reshape(-1, 2))
-    h = lla[:, 2]
     a.set_title(f"{title}: {minutes[-1]:.0f} min at {np.mean(h):.0f} m height "
                 f"(range {np.ptp(h):.1f} m)"
-                + (f", {n_gaps} GNSS outage{'s' if n_gaps > 1 else ''}" if n_gaps else ""),
+                + (f", {len(gaps)} GNSS outage{'s' if len(gaps) > 1 else ''}" if len(gaps) else ""),
                 fontsize=9)
     if np.ptp(h) > HEIGHT_INSET_M:
         ins = a.inset_axes([0.62, 0.04, 0.35, 0.22])

@@ -36,12 +36,11 @@ def ground_image_figure(series: dict, pixels: np.ndarray, width_px: float, heigh
     top = max(float(np.nanmax(r)) for r in rms.values()) * 100
     biggest = max(float(np.nanmax(np.hypot(m[:, 0], m[:, 1]))) for m in mean.values()) or 1.0
     reach = 0.12 * max(width_px, height_px) / 1e3            # the longest arrow, kpx
-    sc = None
+    x, y = pixels[:, 0] / 1e3, pixels[:, 1] / 1e3
+    w, h = width_px / 1e3, height_px / 1e3
     for name in series:
         model, _, pass_ = name.partition(" ")
         a = ax[passes.index(pass_ or "forward"), models.index(model)]
-        x, y = pixels[:, 0] / 1e3, pixels[:, 1] / 1e3
-        w, h = width_px / 1e3, height_px / 1e3
         a.plot([0, w, w, 0, 0], [0, 0, h, h, 0], color="0.5", lw=0.8)
         sc = a.scatter(x, y, c=100 * rms[name], s=40, cmap="viridis", vmin=0, vmax=top, zorder=2)
         # the image's y axis points to its top, rows grow downwards: the arrow's row is -y
@@ -55,8 +54,7 @@ def ground_image_figure(series: dict, pixels: np.ndarray, width_px: float, heigh
         a.set_xlabel("column [1000 px]")
     for a in ax[:, 0]:
         a.set_ylabel("row [1000 px]")
-    if sc is not None:
-        fig.colorbar(sc, ax=ax.ravel().tolist(), label="RMS ground error [cm]", shrink=0.85)
+    fig.colorbar(sc, ax=ax.ravel().tolist(), label="RMS ground error [cm]", shrink=0.85)
     fig.suptitle(f"{title}\nlongest mean arrow {100 * biggest:.2g} cm", fontsize=8)
     return fig
 

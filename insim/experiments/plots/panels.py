@@ -1,17 +1,9 @@
 """Per-epoch figures of one run: one row per axis, and where models would hide one another
-(m12 and m15 agree to a fraction of a millimetre) one column per model.
-
-* :func:`components_figure`: several models overlaid on one axis per row (the generic
-  figure, for series that differ visibly).
-* :func:`per_model_figure`: a column per model, each with its +-1 and +-3 sigma envelope
-  shaded (around zero for errors, around the estimate for estimates against a truth) and the
-  share of samples inside +-3 sigma written in the panel.
-* :func:`sigma_figure`: the filter sds overlaid on a log axis, and beside them each model's
-  sd relative to a reference model, where differences of a per cent are visible.
-* :func:`normalised_figure`: innovations divided by their predicted sd as dots per model,
-  and their histogram against the standard normal density.
-* :func:`closure_figure`: a free-inertial run's errors against time with their final and
-  largest values (the zero test's closure).
+(m12 and m15 agree to a fraction of a millimetre) one column per model. The models overlaid
+(:func:`components_figure`, for series that differ visibly), a column per model with its
+sigma envelopes (:func:`per_model_figure`), the filter sds and each relative to a reference
+model (:func:`sigma_figure`), normalised innovations and their histograms
+(:func:`normalised_figure`), and a free-inertial run's closure (:func:`closure_figure`).
 """
 
 from __future__ import annotations
@@ -39,11 +31,6 @@ from .style import (
 LINESTYLES = ("-", "--", ":", "-.")
 
 
-def _spans(a, gaps, turns, label):
-    if (gaps is not None and len(gaps)) or (turns is not None and len(turns)):
-        shade_spans(a, gaps, turns, label=label)
-
-
 def components_figure(t, series: dict, ylabel: str, title: str, sigma: dict | None = None,
                       truth: dict | None = None, labels=NED, scale: float = 1.0,
                       gaps=None, turns=None) -> Figure:
@@ -65,7 +52,7 @@ def components_figure(t, series: dict, ylabel: str, title: str, sigma: dict | No
         t = break_at_gaps(t, np.zeros(len(t)), gaps)[0]
     for i in range(3):
         a = ax[i, 0]
-        _spans(a, gaps, turns, i == 0)
+        shade_spans(a, gaps, turns, label=i == 0)
         for j, (name, y) in enumerate(series.items()):
             c = model_color(name)
             a.plot(t, y[:, i] * scale, lw=0.7, color=c, label=name,
@@ -109,7 +96,7 @@ def per_model_figure(t, series: dict, ylabel: str, title: str, sigma: dict | Non
         tr = None if truth is None else truth.get(name)
         for i in range(3):
             a = ax[i, j]
-            _spans(a, gaps, turns, i == 0 and j == 0)
+            shade_spans(a, gaps, turns, label=i == 0 and j == 0)
             if j == 0:
                 a.set_ylabel(f"{labels[i]}\n{ylabel}")
             a.plot(*thin(t, y[:, i] * scale, PANEL_BINS), lw=0.7, color=c,
@@ -154,14 +141,14 @@ def sigma_figure(t, sigma: dict, ylabel: str, title: str, labels=NED, scale: flo
     t = np.asarray(t, float)
     for i in range(3):
         a = ax[i, 0]
-        _spans(a, gaps, turns, i == 0)
+        shade_spans(a, gaps, turns, label=i == 0)
         for j, name in enumerate(names):
             a.semilogy(*thin(t, np.asarray(sigma[name], float)[:, i] * scale, PANEL_BINS), lw=0.9,
                        color=model_color(name), ls=LINESTYLES[j % len(LINESTYLES)], label=name)
         a.set_ylabel(f"{labels[i]}\n{ylabel}")
         if others:
             b = ax[i, 1]
-            _spans(b, gaps, turns, False)
+            shade_spans(b, gaps, turns, label=False)
             base = np.asarray(sigma[ref], float)[:, i]
             for n in others:
                 with np.errstate(divide="ignore", invalid="ignore"):
@@ -197,8 +184,8 @@ def normalised_figure(t, values: dict, title: str, labels=NED, ylabel: str = "nu
                                        sharey=ax[i, 0] if j else None)
             style_axes(ax[i, j])
     t = np.asarray(t, float)
-    finite = [np.asarray(v, float)[np.isfinite(np.asarray(v, float)).all(axis=1)] * scale
-              for v in values.values()]
+    values = {name: np.asarray(v, float) for name, v in values.items()}
+    finite = [v[np.isfinite(v).all(axis=1)] * scale for v in values.values()]
     top = max([float(np.max(np.abs(v))) for v in finite if len(v)] + [3.5 if normal else 1e-12])
     lim = min(top, 6.0) * 1.05 if normal else top * 1.05
     edges = np.linspace(-lim, lim, 41)
@@ -206,9 +193,9 @@ def normalised_figure(t, values: dict, title: str, labels=NED, ylabel: str = "nu
         h = ax[i, -1]
         for j, name in enumerate(names):
             c = model_color(name)
-            v = np.asarray(values[name], float)[:, i] * scale
+            v = values[name][:, i] * scale
             a = ax[i, j]
-            _spans(a, gaps, turns, i == 0 and j == 0)
+            shade_spans(a, gaps, turns, label=i == 0 and j == 0)
             a.plot(t, v, ".", ms=1.2, color=c, rasterized=len(t) > 2000)
             if normal:
                 for k, ls in ((1, "--"), (3, ":")):
@@ -268,17 +255,17 @@ def closure_figure(t, nav_err: dict, rph_err: dict, title: str, gaps=None) -> Fi
     names = list(nav_err)
     fig, ax = figure_grid(3, len(names), height=2.0, width=min(4.2 * len(names) + 1.0, 11.0))
     t = np.asarray(t, float)
+    whole_run = gaps is not None and len(gaps) == 1 and gaps[0][0] <= t[0] and gaps[0][1] >= t[-1]
     for j, name in enumerate(names):
         c = model_color(name)
         e = np.asarray(nav_err[name], float)
         r = np.asarray(rph_err[name], float)
-        rows = [("position", e[:, 0:3], NED, *_unit(np.nanmax(np.abs(e[:, 0:3])), POS_UNITS)),
-                ("velocity", e[:, 3:6], NED, *_unit(np.nanmax(np.abs(e[:, 3:6])), VEL_UNITS)),
-                ("attitude", r, RPH, *_unit(np.nanmax(np.abs(r)), ATT_UNITS))]
-        for i, (quantity, y, comps, unit, f) in enumerate(rows):
+        rows = [("position", e[:, 0:3], NED, POS_UNITS), ("velocity", e[:, 3:6], NED, VEL_UNITS),
+                ("attitude", r, RPH, ATT_UNITS)]
+        for i, (quantity, y, comps, units_) in enumerate(rows):
+            unit, f = _unit(np.nanmax(np.abs(y)), units_)
             a = ax[i, j]
-            if gaps is not None and len(gaps) and not (len(gaps) == 1 and gaps[0][0] <= t[0]
-                                                       and gaps[0][1] >= t[-1]):
+            if not whole_run:
                 shade_spans(a, gaps, None, label=False)
             for k, comp in enumerate(comps):
                 a.plot(*thin(t, y[:, k] * f, PANEL_BINS), lw=0.8, color=c, ls=LINESTYLES[k], label=comp)

@@ -2,7 +2,7 @@
 
 :func:`study_figures` writes the flight, the run-averaged NEES with each model's chi-square
 band, the distributions of the per-run errors, and per figure run :func:`model_figures` (and
-with the smoother :func:`passes_figures`). Nothing is recomputed: the figures draw the
+with the smoother :func:`passes_figure`). Nothing is recomputed: the figures draw the
 results' series (:class:`insim.experiments.results.RunSeries`), by (model, run) of a pass.
 """
 
@@ -38,8 +38,6 @@ from .style import (
 DIST_METRICS = {"pos_rms_m": "position RMS [m]", "vel_rms_mps": "velocity RMS [m/s]",
                 "roll_rms_deg": "roll RMS [deg]", "heading_rms_deg": "heading RMS [deg]",
                 "nees_nav": "mean NEES / 9"}
-ERROR_FIGURES = ("position_error", "velocity_error", "attitude_error")
-"""The per-run figures of errors against truth (not drawn for a log without reference)."""
 SENSOR_FIGURES = {  # figure name: (quantity, unit label, scale from SI, what)
     "gyro_drift": ("gyro_bias", "[deg/h]", 1 / units.DEG_PER_H, "gyro drift"),
     "accel_bias": ("accel_bias", "[micro-g]", 1 / units.MICRO_G, "accelerometer bias"),
@@ -47,6 +45,10 @@ SENSOR_FIGURES = {  # figure name: (quantity, unit label, scale from SI, what)
     "accel_scale": ("accel_scale", "[ppm]", 1 / units.PPM, "accelerometer scale factor error"),
 }
 """The per-run figures of the sensor-error estimates (body axes, FRD) against their truth."""
+Job = partial
+"""A figure job: called, it draws one figure, saves it and returns its PNG path in a list."""
+FIGURE_WORKERS = 4
+"""Most processes that draw a study's figures (a figure takes about 0.8 s to draw and save)."""
 
 
 def study_turns(results: dict) -> np.ndarray:
@@ -55,8 +57,7 @@ def study_turns(results: dict) -> np.ndarray:
     return np.zeros((0, 2)) if track is None else turn_spans(*track)
 
 
-def nees_figure(nees_df, title="Run-averaged NEES / 9 (ideal 1) with each model's 95 % "
-                "chi-square band",
+def nees_figure(nees_df, title="Run-averaged NEES / 9 (ideal 1) with each model's 95 % chi-square band",
                 gaps=None, turns=None, skip_s: float = 0.0) -> Figure:
     """ANEES per epoch, one panel per model (its passes together, the smoothed one dashed),
     each with the two-sided 95 % chi-square band of its own number of runs and the share of
@@ -100,8 +101,18 @@ def nees_figure(nees_df, title="Run-averaged NEES / 9 (ideal 1) with each model'
     return fig
 
 
-def _jitter(n: int, seed: int) -> np.ndarray:
-    return np.random.default_rng(seed).uniform(-0.18, 0.18, n)
+def _boxes(a, data: list, names: list, seed: int) -> None:
+    """Box plots of ``data`` (an array per name) in the names' colours, with every run as a
+    dot (jittered sideways by a generator seeded ``seed + j`` for box ``j``)."""
+    bp = a.boxplot(data, patch_artist=True, widths=0.6, showfliers=False)
+    for j, (patch, d) in enumerate(zip(bp["boxes"], data, strict=True)):
+        c = model_color(names[j])
+        patch.set_facecolor(c)
+        patch.set_alpha(0.35)
+        a.plot(j + 1 + np.random.default_rng(seed + j).uniform(-0.18, 0.18, len(d)), d, ".", ms=3, color=c)
+    for med in bp["medians"]:
+        med.set_color("k")
+    a.set_xticks(range(1, len(names) + 1), names)
 
 
 def distribution_figure(runs, metrics_units: dict, title="Errors over the Monte Carlo runs",
@@ -124,18 +135,9 @@ def distribution_figure(runs, metrics_units: dict, title="Errors over the Monte 
     for i, (col, ylabel) in enumerate(metrics_units.items()):
         a = ax[0, i]
         data = [ok.loc[ok["_label"] == n, col].to_numpy(float) for n in names]
-        positive = all(len(d) and np.all(d > 0) for d in data)
-        bp = a.boxplot(data, patch_artist=True, widths=0.6, showfliers=False)
-        for j, (patch, d) in enumerate(zip(bp["boxes"], data, strict=True)):
-            c = model_color(names[j])
-            patch.set_facecolor(c)
-            patch.set_alpha(0.35)
-            a.plot(j + 1 + _jitter(len(d), j), d, ".", ms=3, color=c)
-        for med in bp["medians"]:
-            med.set_color("k")
-        if positive:
+        _boxes(a, data, names, 0)
+        if all(len(d) and np.all(d > 0) for d in data):
             a.set_yscale("log")
-        a.set_xticks(range(1, len(names) + 1), names)
         a.set_ylabel(ylabel)
         if not others:
             continue
@@ -146,17 +148,9 @@ def distribution_figure(runs, metrics_units: dict, title="Errors over the Monte 
             other = ok[ok["_label"] == n].set_index("seed")[col]
             common = base.index.intersection(other.index)
             rel.append(100.0 * (other[common].to_numpy(float) / base[common].to_numpy(float) - 1))
-        bq = b.boxplot(rel, patch_artist=True, widths=0.6, showfliers=False)
-        for j, (patch, d) in enumerate(zip(bq["boxes"], rel, strict=True)):
-            c = model_color(others[j])
-            patch.set_facecolor(c)
-            patch.set_alpha(0.35)
-            b.plot(j + 1 + _jitter(len(d), 10 + j), d, ".", ms=3, color=c)
-        for med in bq["medians"]:
-            med.set_color("k")
+        _boxes(b, rel, others, 10)
         b.axhline(0.0, color=model_color(ref), lw=1.0)
         b.set_yscale("symlog", linthresh=1.0)
-        b.set_xticks(range(1, len(others) + 1), others)
         b.set_ylabel(f"paired, relative to {ref} [%]")
     fig.suptitle(title + f" ({ok['seed'].nunique()} runs)", fontsize=10)
     return fig
@@ -176,80 +170,64 @@ def model_figure_jobs(results: dict, run: int, models, out_dir: Path,
     with their sigmas against the truth, and for a run without any GNSS update its
     free-inertial closure. Models side by side (``<name>_models``), or one figure per model
     (``<name>_<model>``)."""
-    groups = [[m] for m in models] if per_model else [list(models)]
     turns = study_turns(results)
     jobs: list[Job] = []
-    for group in groups:
+    for group in [[m] for m in models] if per_model else [list(models)]:
         res = {m: results[(m, run)].series for m in group if (m, run) in results}
-        if not res or not all(s.full for s in res.values()):
+        if res and all(s.full for s in res.values()):
+            jobs += _group_jobs(res, run, Path(out_dir), group[0] if per_model else "models", turns)
+    return jobs
+
+
+def _group_jobs(res: dict, run: int, out_dir: Path, tag: str, turns) -> list[Job]:
+    """The jobs of :func:`model_figure_jobs` for the models of ``res`` (model -> its
+    :class:`~insim.experiments.results.RunSeries` of run ``run``), as ``<name>_<tag>``."""
+    jobs: list[Job] = []
+
+    def add(name, make, *args, **kwargs):
+        jobs.append(_job(make, out_dir / f"{name}_{tag}", *args, **kwargs))
+
+    first = next(iter(res.values()))
+    t, tg = first.rec_t_s, first.gnss_t_s
+    # no GNSS (one gap over the whole run): said once in the titles, the turns kept visible
+    gaps = first.gaps if len(tg) else None
+    truth_known = all(np.isfinite(s.nav_err).any() for s in res.values())
+    note = (("" if len(tg) else ", no GNSS: free-inertial")
+            + ("" if truth_known else " - no reference trajectory: no errors against truth"))
+    where: dict = dict(gaps=gaps, turns=turns)
+    if len(tg):
+        add("innovations", normalised_figure, tg, {m: s.innovation / s.innovation_sd for m, s in res.items()},
+            f"GNSS innovations normalised by their predicted sd (run {run}){note}", **where)
+        add("residuals", normalised_figure, tg, {m: s.residual for m, s in res.items()},
+            f"Post-update GNSS residuals (run {run}){note}", ylabel="[cm]", normal=False, scale=100.0,
+            **where)
+    if truth_known:
+        for name, what, err, sd, cols, ylabel, lab, scale in (
+                ("position_error", "Position", "nav_err", "sigma", POS, "[m]", NED, 1.0),
+                ("velocity_error", "Velocity", "nav_err", "sigma", VEL, "[m/s]", NED, 1.0),
+                ("attitude_error", "Attitude", "rph_err", "rph_sigma", slice(0, 3), "[deg]", RPH,
+                 1 / units.DEG)):
+            add(name, per_model_figure, t, {m: getattr(s, err)[:, cols] for m, s in res.items()}, ylabel,
+                f"{what} error against truth, +-1 and +-3 sigma shaded (run {run}{note})",
+                sigma={m: getattr(s, sd)[:, cols] for m, s in res.items()}, labels=lab, scale=scale, **where)
+        if not len(tg):
+            add("closure", closure_figure, t, {m: s.nav_err for m, s in res.items()},
+                {m: s.rph_err for m, s in res.items()},
+                f"Free-inertial closure: errors against truth (run {run}, no GNSS update)", gaps=gaps)
+    add("position_sigma", sigma_figure, t, {m: s.sigma[:, POS] for m, s in res.items()}, "[m]",
+        f"Filter sd of position (run {run}{note})", **where)
+    add("attitude_sigma", sigma_figure, t, {m: s.rph_sigma for m, s in res.items()}, "[deg]",
+        f"Filter sd of attitude (run {run}{note})", labels=RPH, scale=1 / units.DEG, **where)
+    for name, (q, ylabel, scale, what) in SENSOR_FIGURES.items():
+        have = {m: s for m, s in res.items() if q in s.sensor_estimate}
+        if not have:
             continue
-        tag = group[0] if per_model else "models"
-        first = next(iter(res.values()))
-        t = first.rec_t_s
-        tg = first.gnss_t_s
-        gaps = first.gaps
-        if not len(tg):  # one gap over the whole run: say so once, keep the turns visible
-            gaps = None
-            note_gnss = ", no GNSS: free-inertial"
-        else:
-            note_gnss = ""
-        truth_known = all(np.isfinite(s.nav_err).any() for s in res.values())
-        note = note_gnss + ("" if truth_known else
-                            " - no reference trajectory: no errors against truth")
-        where = dict(gaps=gaps, turns=turns)
-        figures: list[tuple[str, partial]] = []
-        if len(tg):
-            figures.append(("innovations", partial(
-                normalised_figure,
-                tg, {m: s.innovation / s.innovation_sd for m, s in res.items()},
-                f"GNSS innovations normalised by their predicted sd (run {run}){note}", **where)))
-            figures.append(("residuals", partial(
-                normalised_figure,
-                tg, {m: s.residual for m, s in res.items()},
-                f"Post-update GNSS residuals (run {run}){note}", ylabel="[cm]", normal=False,
-                scale=100.0, **where)))
-        if truth_known:
-            for name, what, err, sd, ylabel, lab, scale in (
-                    ("position_error", "Position", "nav_err", "sigma", "[m]", NED, 1.0),
-                    ("velocity_error", "Velocity", "nav_err", "sigma", "[m/s]", NED, 1.0),
-                    ("attitude_error", "Attitude", "rph_err", "rph_sigma", "[deg]", RPH,
-                     1 / units.DEG)):
-                cols = POS if name == "position_error" else VEL if name == "velocity_error" \
-                    else slice(0, 3)
-                figures.append((name, partial(
-                    per_model_figure,
-                    t, {m: getattr(s, err)[:, cols] for m, s in res.items()}, ylabel,
-                    f"{what} error against truth, +-1 and +-3 sigma shaded (run {run}{note})",
-                    sigma={m: getattr(s, sd)[:, cols] for m, s in res.items()}, labels=lab,
-                    scale=scale,
-                    **where)))
-            if not len(tg):
-                figures.append(("closure", partial(
-                    closure_figure,
-                    t, {m: s.nav_err for m, s in res.items()},
-                    {m: s.rph_err for m, s in res.items()},
-                    f"Free-inertial closure: errors against truth (run {run}, no GNSS update)",
-                    gaps=gaps)))
-        figures += [
-            ("position_sigma", partial(sigma_figure, t, {m: s.sigma[:, POS] for m, s in res.items()},
-                                       "[m]", f"Filter sd of position (run {run}{note})", **where)),
-            ("attitude_sigma", partial(sigma_figure, t, {m: s.rph_sigma for m, s in res.items()},
-                                       "[deg]", f"Filter sd of attitude (run {run}{note})",
-                                       labels=RPH, scale=1 / units.DEG, **where))]
-        for name, (q, ylabel, scale, what) in SENSOR_FIGURES.items():
-            have = {m: s for m, s in res.items() if q in s.sensor_estimate}
-            if not have:
-                continue
-            truth = {m: s.sensor_truth[q] for m, s in have.items() if q in s.sensor_truth}
-            figures.append((name, partial(
-                    per_model_figure,
-                t, {m: s.sensor_estimate[q] for m, s in have.items()}, ylabel,
-                f"Estimated {what} with +-1 and +-3 sigma" + (" against the truth (black)"
-                                                              if truth else "") + f" (run {run}{note})",
-                sigma={m: s.sensor_sd[q] for m, s in have.items() if q in s.sensor_sd},
-                truth=truth or None, labels=FRD, scale=scale, sharey=False, estimate=True,
-                **where)))
-        jobs += [partial(_saved, make, Path(out_dir) / f"{name}_{tag}") for name, make in figures]
+        truth = {m: s.sensor_truth[q] for m, s in have.items() if q in s.sensor_truth}
+        add(name, per_model_figure, t, {m: s.sensor_estimate[q] for m, s in have.items()}, ylabel,
+            f"Estimated {what} with +-1 and +-3 sigma"
+            + (" against the truth (black)" if truth else "") + f" (run {run}{note})",
+            sigma={m: s.sensor_sd[q] for m, s in have.items() if q in s.sensor_sd},
+            truth=truth or None, labels=FRD, scale=scale, sharey=False, estimate=True, **where)
     return jobs
 
 
@@ -270,37 +248,38 @@ def study_figures(result, out_dir: Path, n_jobs: int | None = None) -> list[Path
 def figure_workers(spec) -> int:
     """How many processes draw a study's figures: its workers (``n_jobs``, capped at the
     cores) with the loky backend, at most :data:`FIGURE_WORKERS`; 1 with another backend."""
-    if getattr(spec, "backend", "loky") != "loky":
+    if spec.backend != "loky":
         return 1
     from ..config import workers  # here: a process drawing figures needs no configuration
 
-    n = workers(getattr(spec, "n_jobs", 1), None)
+    n = workers(spec.n_jobs, None)
     cores = os.cpu_count() or 1
     return min(FIGURE_WORKERS, cores if n < 1 else n)   # n_jobs=-1: all cores
 
 
 def study_figure_jobs(result, out_dir: Path) -> list[Job]:
-    """The jobs (:func:`draw`) of :func:`study_figures`: the flight, those of the tables
-    (:func:`table_figure_jobs`), then those of the figure runs."""
-    passes = result.passes()
-    runs = run_figure_jobs(result.spec, passes["forward"], out_dir, passes.get("smoothed"))
-    flight = runs[:1] if stored_track(passes["forward"]) is not None else []
-    return flight + table_figure_jobs(result, out_dir) + runs[len(flight):]
-
-
-def run_figure_jobs(spec, results: dict, out_dir: Path, smoothed: dict | None = None) -> list[Job]:
-    """The jobs of the figures that need only the stored results of the figure runs: the
-    flight (from run 0's track) and the per-epoch figures of each figure run
-    (:func:`model_figure_jobs`; with ``smoothed``, the smoothed pass's results by (model,
-    run), those of the smoothed pass and the passes compared, :func:`passes_figure_jobs`).
-    ``results``: the forward pass's :class:`~insim.experiments.results.PassResult` by
-    (model, run); it may hold only the figure runs and run 0."""
+    """The jobs (:func:`draw`) of :func:`study_figures`: the flight (from run 0's track), the
+    run-averaged NEES (when any run has truth), the distributions of the runs' scores (more
+    than one run), with a camera the share of each error source, then per figure run its
+    per-epoch figures (:func:`model_figure_jobs`; with the smoother those of the smoothed
+    pass too, and the passes compared, :func:`passes_figure_jobs`; with a camera
+    :func:`ground_image_jobs`)."""
     out_dir = Path(out_dir)
+    spec, passes = result.spec, result.passes()
+    results, smoothed = passes["forward"], passes.get("smoothed")
     jobs: list[Job] = []
     track = stored_track(results)
     if track is not None:
-        jobs.append(partial(_saved, partial(trajectory_figure, *track, gaps=_first_gaps(results)),
-                            out_dir / "trajectory"))
+        jobs.append(_job(trajectory_figure, out_dir / "trajectory", *track, gaps=_first_gaps(results)))
+    if len(result.nees) and result.nees["anees_nav"].notna().any():
+        jobs.append(_job(nees_figure, out_dir / "nees", result.nees, gaps=_first_gaps(results),
+                         turns=study_turns(results), skip_s=float(spec.skip_s)))
+    if spec.seeds > 1:
+        jobs.append(_job(distribution_figure, out_dir / "distributions", result.runs, DIST_METRICS))
+    if "ground_src_position_r_m" in result.runs:
+        from .georef import sources_figure
+
+        jobs.append(_job(sources_figure, out_dir / "ground_sources", result.runs))
     for run in range(min(spec.figure_runs, spec.seeds)):
         jobs += model_figure_jobs(results, run, list(spec.models), out_dir)
         if smoothed is not None:
@@ -316,8 +295,7 @@ def ground_image_jobs(spec, results: dict, smoothed: dict | None, run: int, out_
     from ..report import label
     from .georef import ground_image_figure
 
-    camera = getattr(spec, "camera", None)
-    if camera is None:
+    if spec.camera is None:
         return []
     series = {}
     for pass_, res in (("forward", results), ("smoothed", smoothed or {})):
@@ -331,31 +309,9 @@ def ground_image_jobs(spec, results: dict, smoothed: dict | None, run: int, out_
     errors = {name: np.asarray(s.photo_grid_err, float) for name, s in series.items()}
     title = (f"Mono-plotting ground error over the image (run {run}, {len(first.photo_grid_err)} exposures): "
              "mean vector (arrows, image axes) and RMS (colour)")
-    return [partial(_saved, partial(ground_image_figure, errors, np.asarray(first.photo_pixels, float),
-                                    camera.camera.width_px, camera.camera.height_px, title),
-                    Path(out_dir) / "ground_image")]
-
-
-def table_figure_jobs(result, out_dir: Path) -> list[Job]:
-    """The jobs of the figures drawn from a study's tables: the run-averaged NEES (when any
-    run has truth) and the distributions of the runs' scores (more than one run)."""
-    out_dir = Path(out_dir)
-    jobs: list[Job] = []
-    spec = result.spec
-    results = result.passes()["forward"]
-    if len(result.nees) and result.nees["anees_nav"].notna().any():
-        jobs.append(partial(_saved, partial(nees_figure, result.nees, gaps=_first_gaps(results),
-                                            turns=study_turns(results),
-                                            skip_s=float(getattr(spec, "skip_s", 0.0))),
-                            out_dir / "nees"))
-    if spec.seeds > 1:
-        jobs.append(partial(_saved, partial(distribution_figure, result.runs, DIST_METRICS),
-                            out_dir / "distributions"))
-    if "ground_src_position_r_m" in result.runs:
-        from .georef import sources_figure
-
-        jobs.append(partial(_saved, partial(sources_figure, result.runs), out_dir / "ground_sources"))
-    return jobs
+    camera = spec.camera.camera
+    return [_job(ground_image_figure, Path(out_dir) / "ground_image", errors,
+                 np.asarray(first.photo_pixels, float), camera.width_px, camera.height_px, title)]
 
 
 def _first_gaps(results: dict):
@@ -363,10 +319,10 @@ def _first_gaps(results: dict):
     first = min(results, key=lambda k: k[1], default=None)
     return None if first is None else results[first].series.gaps
 
-Job = partial
-"""A figure job: called, it draws one figure, saves it and returns its PNG path in a list."""
-FIGURE_WORKERS = 4
-"""Most processes that draw a study's figures (a figure takes about 0.8 s to draw and save)."""
+
+def _job(make, path: Path, *args, **kwargs) -> Job:
+    """The job that draws ``make(*args, **kwargs)`` and saves it as ``path`` (:func:`_saved`)."""
+    return partial(_saved, partial(make, *args, **kwargs), path)
 
 
 def _saved(make, path: Path) -> list[Path]:
@@ -398,27 +354,23 @@ def passes_figure(forward, smoothed, model: str, run: int, color: str | None = N
     GNSS gaps and ``turns`` shaded. ``color``: the forward pass's (default the model's)."""
     from ..report import label
 
-    color = color or model_color(model)
     t = forward.rec_t_s
-    gaps = forward.gaps
 
-    def norm(key, cols):
-        return lambda s: np.linalg.norm(getattr(s, key)[:, cols], axis=1)
+    def panels(s) -> list:
+        """(error, sd) of pass ``s`` per panel: the 3-D norms (m, m/s), then the angles (deg)."""
+        norm, deg = np.linalg.norm, 1 / units.DEG
+        return ([(norm(s.nav_err[:, c], axis=1), norm(s.sigma[:, c], axis=1)) for c in (POS, VEL)]
+                + [(s.rph_err[:, i] * deg, s.rph_sigma[:, i] * deg) for i in range(3)])
 
-    def column(key, i):
-        return lambda s: getattr(s, key)[:, i]
-
-    panels = [("position [m]", norm("nav_err", POS), norm("sigma", POS), 1.0, True),
-              ("velocity [m/s]", norm("nav_err", VEL), norm("sigma", VEL), 1.0, True)]
-    for i, name in enumerate(RPH):
-        panels.append((f"{name} [deg]", column("rph_err", i), column("rph_sigma", i),
-                       1 / units.DEG, False))
-    fig, ax = figure_grid(len(panels), 1, height=1.7)
-    for k, (ylabel, err, sig, scale, is_norm) in enumerate(panels):
+    ylabels = ["position [m]", "velocity [m/s]"] + [f"{name} [deg]" for name in RPH]
+    passes = (("forward", panels(forward), color or model_color(model)), ("smoothed", panels(smoothed), "k"))
+    fig, ax = figure_grid(len(ylabels), 1, height=1.7)
+    for k, ylabel in enumerate(ylabels):
         a = ax[k, 0]
-        shade_spans(a, gaps, turns, label=k == 0)
-        for pass_, s, c in (("forward", forward, color), ("smoothed", smoothed, "k")):
-            e, sd = err(s) * scale, sig(s) * scale
+        shade_spans(a, forward.gaps, turns, label=k == 0)
+        is_norm = k < 2
+        for pass_, values, c in passes:
+            e, sd = values[k]
             fill_band(a, *thin_band(t, 0 * sd if is_norm else -sd, sd), color=c, alpha=0.15)
             share = "" if is_norm else f", {inside(e, sd):.0f} % in 3 sigma"
             a.plot(*thin(t, e), lw=0.6, color=c,
@@ -430,22 +382,15 @@ def passes_figure(forward, smoothed, model: str, run: int, color: str | None = N
     return fig
 
 
-def passes_figures(forward: dict, smoothed: dict, run: int, models, out_dir: Path) -> list[Path]:
-    """:func:`passes_figure` of each model's run ``run`` (those stored with figure series
-    and a truth) as ``passes_<model>``; returns the PNG paths."""
-    return draw(passes_figure_jobs(forward, smoothed, run, models, out_dir))
-
-
 def passes_figure_jobs(forward: dict, smoothed: dict, run: int, models, out_dir: Path) -> list[Job]:
-    """The jobs (:func:`draw`) of :func:`passes_figures`."""
-    jobs: list[Job] = []
+    """The jobs (:func:`draw`) of :func:`passes_figure` of each model's run ``run`` (those
+    stored with figure series and a truth), as ``passes_<model>``."""
     turns = study_turns(forward)
+    jobs: list[Job] = []
     for m in models:
         fw, sm = forward.get((m, run)), smoothed.get((m, run))
-        if fw is None or sm is None or not fw.series.full:
+        if fw is None or sm is None or not fw.series.full or not np.isfinite(fw.series.nav_err).any():
             continue
-        if not np.isfinite(fw.series.nav_err).any():
-            continue
-        jobs.append(partial(_saved, partial(passes_figure, fw.series, sm.series, m, run,
-                                            turns=turns), Path(out_dir) / f"passes_{m}"))
+        jobs.append(_job(passes_figure, Path(out_dir) / f"passes_{m}", fw.series, sm.series, m, run,
+                         turns=turns))
     return jobs

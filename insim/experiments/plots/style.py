@@ -17,11 +17,14 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, cast
 
+import matplotlib
 import numpy as np
+from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import FixedFormatter, FixedLocator, MaxNLocator, NullLocator
 
 from ...base import earth
+from ...base.files import atomic_write
 
 MODEL_COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
 """The palette; the paper models m6, m12 and m15 take its first three colours."""
@@ -60,18 +63,13 @@ def model_color(name: str) -> str:
 def new_figure(width: float, height: float) -> Figure:
     """An empty figure of ``width`` x ``height`` inches in the house style (constrained
     layout), for layouts :func:`figure_grid` does not make."""
-    import matplotlib
-
     with matplotlib.rc_context(cast(Any, STYLE)):  # the stubs type rc keys as literals
         return Figure(figsize=(width, height), layout="constrained")
 
 
 class HouseLocator(MaxNLocator):
-    """The house tick locator: at most ``nbins`` intervals (a number, never "auto"), so its
-    ticks depend on the view limits alone, not on the size of the axis (:func:`frozen`)."""
-
-    def __init__(self, nbins: int) -> None:
-        super().__init__(nbins)
+    """The house tick locator, made with at most ``nbins`` intervals (a number, never "auto"):
+    its ticks depend on the view limits alone, not on the size of the axis (:func:`frozen`)."""
 
 
 def style_axes(ax) -> None:
@@ -88,8 +86,6 @@ def figure_grid(nrows=1, ncols=1, height=2.2, width=7.0, sharex=True, sharey=Fal
 
     ``height`` is per row, ``width`` for the whole figure (inches).
     """
-    import matplotlib
-
     with matplotlib.rc_context(STYLE):
         fig = Figure(figsize=(width, height * nrows), layout="constrained")
         axes = fig.subplots(nrows, ncols, sharex=sharex, sharey=sharey, squeeze=False)
@@ -103,10 +99,6 @@ def save(fig: Figure, path: Path, pdf: bool = True) -> None:
     drawn :func:`frozen` (the ticks fixed and the layout solved once for the two files), each
     written atomically (a reader, or a process killed while drawing, never leaves part of a
     file)."""
-    import matplotlib
-
-    from ...base.files import atomic_write
-
     path = Path(path)
     with frozen(fig), matplotlib.rc_context({"pdf.compression": COMPRESSION}):
         atomic_write(path.with_suffix(".png"), lambda tmp: fig.savefig(
@@ -129,9 +121,7 @@ def frozen(fig: Figure) -> Iterator[Figure]:
     depend on the axis' size, so they are fixed once the layout is solved (:func:`_fix`).
     The layout's sizes are in inches, so the PDF (72 dpi) gets the PNG's layout.
     """
-    import matplotlib
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.ticker import FixedLocator, NullLocator
 
     axes = [axis for ax in fig.axes if ax.get_aspect() == "auto" for axis in (ax.xaxis, ax.yaxis)]
     kept: list = []
@@ -149,8 +139,7 @@ def frozen(fig: Figure) -> Iterator[Figure]:
                 fig.set_layout_engine(None)  # "none" would still walk the figure per save
         for axis in axes:
             for which in ("major", "minor"):
-                locator = axis.get_major_locator() if which == "major" else axis.get_minor_locator()
-                if not isinstance(locator, (FixedLocator, NullLocator)):
+                if not isinstance(getattr(axis, which).locator, (FixedLocator, NullLocator)):
                     _fix(axis, which, kept)
         yield fig
     finally:
@@ -165,17 +154,11 @@ def _fix(axis, which: str, kept: list) -> None:
     """Replace the ``which`` ("major" or "minor") locator and formatter of ``axis`` by what
     they give now, keep only the ticks in view (labelled before: a formatter labels a tick
     among all the values it is given), and note the originals in ``kept``."""
-    from matplotlib.ticker import FixedFormatter, FixedLocator
-
-    ticker = axis.major if which == "major" else axis.minor  # shared with shared axes
-    if which == "major":
-        locator, formatter, locs = (axis.get_major_locator(), axis.get_major_formatter(),
-                                    axis.get_majorticklocs())
-    else:  # the minor ticks a major tick hides are left out, as matplotlib leaves them
-        locator, formatter, locs = (axis.get_minor_locator(), axis.get_minor_formatter(),
-                                    axis.get_minorticklocs())
-    kept.append((ticker, locator, formatter))
-    locs = np.asarray(locs, float)
+    ticker = getattr(axis, which)  # axis.major or axis.minor, shared with shared axes
+    formatter = ticker.formatter
+    kept.append((ticker, ticker.locator, formatter))
+    # the minor ticks a major tick hides are left out, as matplotlib leaves them
+    locs = np.asarray(getattr(axis, f"get_{which}ticklocs")(), float)
     labels = np.asarray(formatter.format_ticks(list(locs)), dtype=object)
     lo, hi = sorted(axis.get_view_interval())
     shown = (locs >= lo - 1e-6 * (hi - lo)) & (locs <= hi + 1e-6 * (hi - lo))
@@ -204,23 +187,17 @@ def collector_paused() -> Iterator[None]:
         gc.collect(0)
 
 
-def _shade(ax, spans, color, name, label) -> None:
-    for i, (a, b) in enumerate(np.asarray(spans, float).reshape(-1, 2)):
-        ax.axvspan(a, b, color=color, zorder=0, lw=0, label=name if (label and i == 0) else None)
-
-
 def shade_gaps(ax, gaps, label: bool = True) -> None:
     """Shade the GNSS gaps ``gaps`` (k, 2) (s, same time axis) on an axis; the first one is
     labelled "GNSS outage" for the legend when ``label``."""
-    _shade(ax, gaps if gaps is not None else [], GAP_COLOR, "GNSS outage", label)
+    for i, (a, b) in enumerate(np.asarray(gaps if gaps is not None else [], float).reshape(-1, 2)):
+        ax.axvspan(a, b, color=GAP_COLOR, zorder=0, lw=0, label="GNSS outage" if label and i == 0 else None)
 
 
 def shade_turns(ax, turns, label: bool = True) -> None:
     """Shade the turns ``turns`` (k, 2) (s, same time axis) as one collection over the full
     height of the axis (a 1 h survey has 18 turns: one artist, not 18), labelled "turn"
     for the legend when ``label``."""
-    from matplotlib.collections import PolyCollection
-
     spans = np.asarray(turns if turns is not None else [], float).reshape(-1, 2)
     if not len(spans):
         return
@@ -255,9 +232,8 @@ def turn_spans(t: np.ndarray, lla: np.ndarray, rate_deg_s: float = 1.0,
     rate = np.abs(np.diff(course)) / np.maximum(np.diff(tm), 1e-9)
     fast = np.r_[False, rate > np.radians(rate_deg_s), False]
     edges = np.flatnonzero(np.diff(fast.astype(int)))
-    spans = [[tm[a], tm[b]] for a, b in edges.reshape(-1, 2)]
     merged: list[list[float]] = []
-    for a, b in spans:
+    for a, b in tm[edges].reshape(-1, 2):
         if merged and a - merged[-1][1] < min_s:
             merged[-1][1] = b
         else:
@@ -278,14 +254,15 @@ def break_at_gaps(t: np.ndarray, y: np.ndarray, gaps) -> tuple[np.ndarray, np.nd
     empty = np.searchsorted(t, a, side="right") == np.searchsorted(t, b, side="left")
     mid = gaps[empty].mean(axis=1)
     at = np.searchsorted(t, mid)
-    t2 = np.insert(np.asarray(t, float), at, mid)
-    y2 = np.insert(np.asarray(y, float), at, np.nan, axis=0)
-    return t2, y2
+    return np.insert(t, at, mid), np.insert(np.asarray(y, float), at, np.nan, axis=0)
 
 
-def _bins(n: int, bins: int) -> tuple[int, int]:
-    width = -(-n // bins)
-    return width, -(-n // width)
+def _blocks(v: np.ndarray, bins: int, fill: float) -> np.ndarray:
+    """``v`` (n,) as rows of ``ceil(n / bins)`` consecutive samples, the last row padded with
+    ``fill``."""
+    width = -(-len(v) // bins)
+    nb = -(-len(v) // width)
+    return np.r_[v, np.full(nb * width - len(v), fill)].reshape(nb, width)
 
 
 def thin(t: np.ndarray, y: np.ndarray, bins: int = THIN_BINS) -> tuple[np.ndarray, np.ndarray]:
@@ -296,9 +273,8 @@ def thin(t: np.ndarray, y: np.ndarray, bins: int = THIN_BINS) -> tuple[np.ndarra
     t, y = np.asarray(t, float), np.asarray(y, float)
     if len(t) <= 2 * bins:
         return t, y
-    width, nb = _bins(len(t), bins)
-    pad = nb * width - len(t)
-    yy = np.r_[y, np.full(pad, np.nan)].reshape(nb, width)
+    yy = _blocks(y, bins, np.nan)
+    nb, width = yy.shape
     finite = np.isfinite(yy)
     lo = np.argmin(np.where(finite, yy, np.inf), axis=1)
     hi = np.argmax(np.where(finite, yy, -np.inf), axis=1)
@@ -318,19 +294,12 @@ def thin_band(t: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     t, lo, hi = (np.asarray(v, float) for v in (t, lo, hi))
     if len(t) <= 2 * bins:
         return t, lo, hi
-    width, nb = _bins(len(t), bins)
-    pad = nb * width - len(t)
-
-    def blocks(v, fill):
-        return np.r_[v, np.full(pad, fill)].reshape(nb, width)
-
-    lb, hb = blocks(lo, np.inf), blocks(hi, -np.inf)
+    lb, hb = _blocks(lo, bins, np.inf), _blocks(hi, bins, -np.inf)
     lmin = np.where(np.isnan(lb), np.inf, lb).min(axis=1)
     hmax = np.where(np.isnan(hb), -np.inf, hb).max(axis=1)
     empty = ~(np.isfinite(lmin) & np.isfinite(hmax))
     lmin[empty] = hmax[empty] = np.nan
-    first = t[::width]
-    tt = np.r_[first, t[-1]]
+    tt = np.r_[t[::lb.shape[1]], t[-1]]
     lv = np.r_[lmin[0], np.fmin(lmin[:-1], lmin[1:]), lmin[-1]]
     hv = np.r_[hmax[0], np.fmax(hmax[:-1], hmax[1:]), hmax[-1]]
     at = np.flatnonzero(empty) + 1  # a NaN vertex inside each empty bin breaks the band
@@ -348,9 +317,7 @@ def envelope(ax, t, center, sd, color, scale: float = 1.0, label: bool = False,
     t = np.asarray(t, float)
     c = np.broadcast_to(np.asarray(center, float) * scale, t.shape)
     s = np.asarray(sd, float) * scale
-    for k, alpha, name in ((3, 0.12, "+-3 sigma"), (1, 0.25, "+-1 sigma")):
-        if k == 3 and not three:
-            continue
+    for k, alpha, name in ((3, 0.12, "+-3 sigma"), (1, 0.25, "+-1 sigma"))[0 if three else 1:]:
         fill_band(ax, *thin_band(t, c - k * s, c + k * s, bins), color=color, alpha=alpha,
                   label=name if label else None)
 
@@ -360,8 +327,6 @@ def fill_band(ax, t, lo, hi, **kwargs):
     the same vertices) without its immediate autoscale: ``fill_between`` solves the view
     limits of every axis shared with ``ax`` each time it adds a band; here the band's
     limits are added and the view is solved once, when drawn. Returns the collection."""
-    from matplotlib.collections import PolyCollection
-
     t, lo, hi = (np.asarray(v, float) for v in (t, lo, hi))
     ok = np.isfinite(t) & np.isfinite(lo) & np.isfinite(hi)
     edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
