@@ -1,14 +1,13 @@
 """Configuration: the root schema, validation, and conversion to library objects.
 
-Hydra composes ``conf/``, starting from the schema :class:`Config` (registered as
-``insim_schema`` by :mod:`insim.conf`), so every key has its type and default there and the
-YAML presets set only what differs. :func:`validate` checks the result (unknown keys and
-wrong types are errors naming the key), calls the validator of each group
-(:mod:`insim.experiments.config_groups`, beside that group's schema), applies the rules
-between groups and returns the :class:`StudySpec` it describes. Every problem is a
-:class:`ConfigError` whose message is one line naming the key, raised before any work
-starts. Nothing here imports Hydra: the CLI and the studies pass an OmegaConf object or a
-dict.
+Hydra composes ``conf/`` onto the schema :class:`Config` (registered as ``insim_schema`` by
+:mod:`insim.conf`): every key has its type and default there, and the YAML presets set only
+what differs. :func:`validate` checks the result (unknown keys and wrong types are errors
+naming the key), calls each group's validator (:mod:`insim.experiments.config_groups`, beside
+the group's schema), applies the rules between groups and returns the :class:`StudySpec` it
+describes. Every problem is a :class:`ConfigError`, one line naming the key, raised before
+any work starts. Nothing here imports Hydra: the CLI and the studies pass an OmegaConf object
+or a dict.
 """
 
 from __future__ import annotations
@@ -25,30 +24,10 @@ from typing import Any
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from ..formats import logs
 from ..simulation.file_trajectory import resolve_path
 from ..simulation.scenario import ScenarioSpec
 from . import config_groups as groups
-from .config_groups import (
-    MAX_SEEDS,
-    CameraConf,
-    ConfigError,
-    DataConf,
-    ExportConf,
-    FilterConf,
-    GnssConf,
-    ImuConf,
-    InitConf,
-    MetricsConf,
-    SolutionsConf,
-    TrajectoryConf,
-    TuningConf,
-    check,
-    describe,
-    fail,
-    plain,
-    value_kind,
-)
+from .config_groups import ConfigError, check, describe, fail, plain, value_kind
 from .study import StudySpec
 
 SCHEMA_NAME = "insim_schema"
@@ -85,25 +64,25 @@ class Config:
     progress: Any = field(default=True, metadata=value_kind("bool"))  # progress bar on stderr
     figure_runs: int = 1         # runs whose full per-epoch series are kept for figures
     smoother: Any = field(default=False, metadata=value_kind("bool"))  # add the RTS-smoothed pass
-    trajectory: TrajectoryConf = field(default_factory=TrajectoryConf)  # type: ignore[valid-type]
-    imu: ImuConf = field(default_factory=ImuConf)
-    gnss: GnssConf = field(default_factory=GnssConf)
+    trajectory: groups.TrajectoryConf = field(default_factory=groups.TrajectoryConf)  # type: ignore[valid-type]
+    imu: groups.ImuConf = field(default_factory=groups.ImuConf)
+    gnss: groups.GnssConf = field(default_factory=groups.GnssConf)
     model: dict = field(default_factory=dict)  # the model library: name -> [[quantity, process], ...]
-    tuning: TuningConf = field(default_factory=TuningConf)
-    init: InitConf = field(default_factory=InitConf)
-    filter: FilterConf = field(default_factory=FilterConf)
-    metrics: MetricsConf = field(default_factory=MetricsConf)
-    data: DataConf = field(default_factory=DataConf)
-    export: ExportConf = field(default_factory=ExportConf)
-    camera: CameraConf = field(default_factory=CameraConf)
-    solutions: SolutionsConf = field(default_factory=SolutionsConf)
+    tuning: groups.TuningConf = field(default_factory=groups.TuningConf)
+    init: groups.InitConf = field(default_factory=groups.InitConf)
+    filter: groups.FilterConf = field(default_factory=groups.FilterConf)
+    metrics: groups.MetricsConf = field(default_factory=groups.MetricsConf)
+    data: groups.DataConf = field(default_factory=groups.DataConf)
+    export: groups.ExportConf = field(default_factory=groups.ExportConf)
+    camera: groups.CameraConf = field(default_factory=groups.CameraConf)
+    solutions: groups.SolutionsConf = field(default_factory=groups.SolutionsConf)
 
 
 def check_run_options(c) -> None:
     """Check the top-level keys of a run (kind, seeds, workers, figures, backend)."""
     check(c.kind in KINDS, "kind", f"must be one of {', '.join(KINDS)}, got {c.kind!r}")
     check(c.seeds >= 1, "seeds", f"must be at least 1, got {c.seeds}")
-    check(c.seeds <= MAX_SEEDS, "seeds", f"must be at most {MAX_SEEDS}, got {c.seeds}")
+    check(c.seeds <= groups.MAX_SEEDS, "seeds", f"must be at most {groups.MAX_SEEDS}, got {c.seeds}")
     check(c.seed >= 0, "seed", f"must be non-negative, got {c.seed}")
     check(c.seed <= MAX_SEED, "seed", f"must be at most 2**63 - 1, got {c.seed}")
     check(c.n_jobs >= 1 or c.n_jobs == -1, "n_jobs", f"must be >= 1 or -1, got {c.n_jobs}")
@@ -169,28 +148,26 @@ def typed(cfg: Any) -> DictConfig:
     except OmegaConfBaseException as e:  # name the key whose interpolation fails
         message = describe(e)
         if not message.startswith("`"):
-            message = f"`{_failing_interpolation(typing.cast(DictConfig, merged)) or 'config'}`: {message}"
+            message = f"`{_failing_interpolation(merged) or 'config'}`: {message}"
         raise ConfigError(message) from None
     return typing.cast(DictConfig, merged)
 
 
-def _failing_interpolation(cfg: DictConfig) -> str | None:
-    """The dotted key of the first value of ``cfg`` whose interpolation cannot be resolved."""
-    def walk(node, prefix):
-        for k in node:
-            key = f"{prefix}.{k}" if prefix else str(k)
-            if OmegaConf.is_interpolation(node, k):
-                try:
-                    node[k]
-                except OmegaConfBaseException:
-                    return key
-            elif isinstance(node._get_node(k), DictConfig):
-                found = walk(node[k], key)
-                if found:
-                    return found
-        return None
-
-    return walk(cfg, "")
+def _failing_interpolation(node: Any, prefix: str = "") -> str | None:
+    """The dotted key of the first value of the DictConfig ``node`` (at ``prefix``) whose
+    interpolation cannot be resolved."""
+    for k in node:
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if OmegaConf.is_interpolation(node, k):
+            try:
+                node[k]
+            except OmegaConfBaseException:
+                return key
+        elif isinstance(node._get_node(k), DictConfig):
+            found = _failing_interpolation(node[k], key)
+            if found:
+                return found
+    return None
 
 
 def validate(cfg: Any, given: Iterable[str] | None = None) -> StudySpec:
@@ -237,12 +214,7 @@ def validate_typed(c: DictConfig, given: Iterable[str] | None = None) -> StudySp
 
     # rules between groups
     rate = c.imu.rate_hz
-    check(c.gnss.rate_hz <= rate, "gnss.rate_hz",
-          f"must not exceed imu.rate_hz ({rate}), got {c.gnss.rate_hz}")
-    check(c.filter.cov_rate_hz <= rate, "filter.cov_rate_hz",
-          f"must not exceed imu.rate_hz ({rate}), got {c.filter.cov_rate_hz}")
-    check(c.metrics.rate_hz <= rate, "metrics.rate_hz",
-          f"must not exceed imu.rate_hz ({rate}), got {c.metrics.rate_hz}")
+    _within_imu_rate(c, "gnss.rate_hz", "filter.cov_rate_hz", "metrics.rate_hz")
     if trajectory.kind == "survey_strips" and c.kind != "replay":
         duration = c.trajectory.duration_s
         check(c.metrics.skip_s < duration, "metrics.skip_s",
@@ -279,8 +251,7 @@ def validate_typed(c: DictConfig, given: Iterable[str] | None = None) -> StudySp
     if c.kind == "export":
         check(c.export.run < c.seeds, "export.run",
               f"must be less than seeds ({c.seeds}), got {c.export.run}")
-        check(c.export.reference_rate_hz <= rate, "export.reference_rate_hz",
-              f"must not exceed imu.rate_hz ({rate}), got {c.export.reference_rate_hz}")
+        _within_imu_rate(c, "export.reference_rate_hz")
     else:
         check_work(int(c.seeds), len(models), samples, what)
     if camera is not None:
@@ -302,6 +273,13 @@ def validate_typed(c: DictConfig, given: Iterable[str] | None = None) -> StudySp
         smoother=bool(c.smoother),
         imu_datasheet={"rate_hz": rate, "gyro": dict(c.imu.gyro), "accel": dict(c.imu.accel)},
         notes=notes, camera=camera, solutions_format=solutions_format, tree=plain(c), given=given)
+
+
+def _within_imu_rate(c: DictConfig, *keys: str) -> None:
+    """Rates that must not exceed ``imu.rate_hz`` (a rule between groups)."""
+    for key in keys:
+        value = OmegaConf.select(c, key)
+        check(value <= c.imu.rate_hz, key, f"must not exceed imu.rate_hz ({c.imu.rate_hz}), got {value}")
 
 
 def _camera_on_flight(camera, scenario_spec: ScenarioSpec, skip_s: float) -> None:
@@ -339,13 +317,8 @@ def _recorded_defaults(c: DictConfig, given: list[str]) -> list[str]:
     set into ``c`` here; keys given on the command line or in an experiment file win, and
     the returned notes say which (the lever arm follows the same rule in
     :func:`insim.experiments.config_groups.replay_spec`)."""
-    if not c.data.scenario:
-        return []
     groups.imu_spec(c.imu)  # the values being replaced are checked like any other
-    try:
-        meta = logs.read_scenario_yaml(c.data.scenario)
-    except (logs.DataError, OSError) as e:
-        fail("data.scenario", str(e))
+    meta = groups.scenario_meta(c.data.scenario)
     notes = []
     recorded_rate = float(meta["imu_rate_hz"])
     if "imu.rate_hz" in given:
@@ -385,27 +358,26 @@ def _recorded_defaults(c: DictConfig, given: list[str]) -> list[str]:
 
 
 def _fingerprinted(cfg: dict, replay, given: list[str]) -> dict:
-    """The configuration as the study's fingerprint sees it (:func:`insim.experiments.study.fingerprint`
-    hashes it): ``gnss.sd_scale`` left out at its default of 1 and the velocity keys where
-    they do not act (a simulation without velocities; a replay's ``gnss.velocity`` null and
-    its ``sd_vel_*`` unless given), so studies made before the keys existed keep their
-    fingerprints; for a replay, what the given keys made of it that the
-    values alone do not say (``_replay``: the decimation rate, the replacing sds, a lever arm
-    given over a ``data.scenario``'s; a replay with ``gnss.sd_n_m=0.03`` given is not one with
-    the file's sds); and the files' stamps (:func:`_with_file_stamps`)."""
+    """The configuration ``cfg`` (all of it) as :func:`insim.experiments.study.fingerprint` hashes it.
+
+    Keys left out where they do not act, so studies made before they existed keep their
+    fingerprints: ``camera`` of ``kind: none``, ``gnss.sd_scale`` at its default of 1, the
+    velocity keys of a simulation without velocities, and a replay's ``gnss.velocity`` null
+    and its ``sd_vel_*`` (the file's sds unless given, see ``_replay``). Added: for a replay,
+    what the given keys made of it that the values alone do not say (``_replay``: the
+    decimation rate, the replacing sds, a lever arm given over a ``data.scenario``'s; a replay
+    with ``gnss.sd_n_m=0.03`` given is not one with the file's sds); and ``_files``, the size
+    and mtime of the files the study reads (a replay's logs, a trajectory file), so a changed
+    file changes the fingerprint instead of reusing stale results."""
     cfg = dict(cfg)
-    if cfg.get("camera", {}).get("kind", "none") == "none":
-        cfg.pop("camera", None)   # no camera: the fingerprint of a study made before cameras existed
-    if cfg.get("gnss", {}).get("sd_scale") == 1.0:
-        cfg["gnss"] = {k: v for k, v in cfg["gnss"].items() if k != "sd_scale"}
-    if "gnss" in cfg:
-        # the velocity keys as far as they act: a simulation without velocities ignores all
-        # of them, a replay takes its sds from the file unless given (``_replay`` below)
-        g = cfg["gnss"]
-        drop_all = not g.get("velocity") and replay is None
-        cfg["gnss"] = {k: v for k, v in g.items()
-                       if not (k.startswith("sd_vel_") and (drop_all or replay is not None))
-                       and not (k == "velocity" and (drop_all or v is None))}
+    if cfg["camera"]["kind"] == "none":
+        del cfg["camera"]
+    g = cfg["gnss"]
+    no_velocity = not g["velocity"] and replay is None   # a simulation without velocities
+    cfg["gnss"] = {k: v for k, v in g.items()
+                   if not (k == "sd_scale" and v == 1.0)
+                   and not (k.startswith("sd_vel_") and (no_velocity or replay is not None))
+                   and not (k == "velocity" and (no_velocity or v is None))}
     if replay is not None:
         extra: dict[str, Any] = {}
         if replay.gnss_rate_hz is not None:
@@ -414,24 +386,15 @@ def _fingerprinted(cfg: dict, replay, given: list[str]) -> dict:
             extra["sd_ned"] = list(replay.sd_ned)
         if any(v is not None for v in replay.sd_vel):
             extra["sd_vel"] = list(replay.sd_vel)
-        if cfg.get("data", {}).get("scenario") and groups.key_in("gnss.lever_arm_m", given):
+        if cfg["data"]["scenario"] and groups.key_in("gnss.lever_arm_m", given):
             extra["lever_arm_b"] = list(replay.lever_arm_b)
         if extra:
             cfg["_replay"] = extra
-    return _with_file_stamps(cfg, replay)
-
-
-def _with_file_stamps(cfg: dict, replay) -> dict:
-    """Add the size and mtime of the files a study reads (a replay's logs, a trajectory file),
-    so a changed file changes the fingerprint instead of reusing stale results."""
     paths = [replay.imu, replay.gnss, replay.reference] if replay is not None else []
-    if cfg.get("trajectory", {}).get("kind") == "file" and cfg["trajectory"].get("path"):
+    if cfg["trajectory"]["kind"] == "file" and cfg["trajectory"]["path"]:
         paths.append(str(resolve_path(cfg["trajectory"]["path"])))
-    paths = [p for p in paths if p]
-    if not paths:
-        return cfg
-    cfg = dict(cfg)
-    cfg["_files"] = {p: [os.path.getsize(p), os.path.getmtime(p)] for p in paths}
+    if paths := [p for p in paths if p]:
+        cfg["_files"] = {p: [os.path.getsize(p), os.path.getmtime(p)] for p in paths}
     return cfg
 
 

@@ -1,17 +1,16 @@
-"""The configuration groups: each group's schema, and beside it the validator of that group.
+"""The configuration groups: each group's schema (``*Conf``) and, after it, its validator.
 
-A schema (``*Conf``) gives every key of its group of ``conf/`` its type and default
-(datasheet units, as in the YAML files); the function after it checks a typed node of the
-group and builds its library object. Ranges of values that become library objects (survey
-flight, IMU datasheet, GNSS) are checked once, by the library's constructors, and
-:func:`library_object` turns their :class:`ValueError` ("`speed_mps` must lie in ...") into a
-:class:`ConfigError` naming the key ("`trajectory.speed_mps`: must lie in ..."). Keys
-without a library object (IMU rate, initial-error sigmas, rates of the filter and of an
-export) are checked here, against the bounds in this module. Every float must be finite and
-every value within a physical range (:func:`bounded`); a key whose value may be null says so
-in its type (``float | None``) or, for a key typed ``Any``, in its field's metadata
-(``metadata={"value": ...}``, read by the tests that feed every key bad values). Rules between
-groups are applied by :func:`insim.experiments.config.validate`.
+A schema gives every key of its group of ``conf/`` its type and default (datasheet units, as
+in the YAML files); the validator checks a typed node of the group and builds its library
+object. Ranges of values that become library objects (survey flight, IMU datasheet, GNSS) are
+checked once, by the library's constructors, and :func:`library_object` turns their
+:class:`ValueError` ("`speed_mps` must lie in ...") into a :class:`ConfigError` naming the key
+("`trajectory.speed_mps`: must lie in ..."); the other keys (IMU rate, initial-error sigmas,
+rates of the filter and of an export) are checked here, against this module's bounds. Every
+float must be finite and within a physical range (:func:`bounded`); a key that may be null
+says so in its type (``float | None``) or, typed ``Any``, in its field's metadata
+(:func:`value_kind`, read by the tests that feed every key bad values). Rules between groups
+are applied by :func:`insim.experiments.config.validate`.
 """
 
 from __future__ import annotations
@@ -73,6 +72,16 @@ def bounded(key: str, value, lo: float, hi: float, unit: str = "", lo_open: bool
                    f"got {shown(value)}")
 
 
+def up_to(key: str, value, hi: float, unit: str, positive: bool = False) -> None:
+    """Raise a :class:`ConfigError` unless ``value`` is finite and non-negative (with ``positive``:
+    positive), "`key`: must be finite and non-negative, got value", and at most ``hi`` ``unit``
+    (:func:`bounded`'s message)."""
+    sign = "positive" if positive else "non-negative"
+    check(finite(value) and (value > 0 if positive else value >= 0), key,
+          f"must be finite and {sign}, got {value}")
+    bounded(key, value, 0, hi, unit, lo_open=positive)
+
+
 def value_kind(kind: str, **details) -> dict:
     """Field metadata saying what a key typed ``Any`` holds (for readers of the schema, such as
     the tests that feed every numeric key bad values): ``kind`` is ``number`` (with
@@ -82,8 +91,8 @@ def value_kind(kind: str, **details) -> dict:
 
 
 def plain(node) -> Any:
-    """An OmegaConf node as plain Python data (dicts, lists, values)."""
-    return OmegaConf.to_container(node)
+    """An OmegaConf node as plain Python data (dicts, lists, values); any other value as it is."""
+    return OmegaConf.to_container(node) if isinstance(node, DictConfig | ListConfig) else node
 
 
 def describe(error: BaseException) -> str:
@@ -185,22 +194,19 @@ class ImuConf:
     accel: AccelConf = field(default_factory=AccelConf)  # type: ignore[valid-type]
 
 
-def _sensor(kind: str, values: dict, key_of: Callable[[str], str]) -> SensorSpec:
-    """A triad's SensorSpec from datasheet ``values``; errors name the key ``key_of(datasheet key)``
-    and show the datasheet value."""
-    keys = {}
-    for si, (k, _) in DATASHEET_KEYS[kind].items():
-        keys[si] = keys[k] = key_of(k)
-    shown = {key_of(k): v for k, v in values.items()}
+def _sensor(kind: str, values: dict, tuned=()) -> SensorSpec:
+    """A triad's SensorSpec from datasheet ``values``; errors name the key (``tuning.<kind>.<key>``
+    for a datasheet key of ``tuned``, else ``imu.<kind>.<key>``) and show the datasheet value."""
+    key = {k: f"{'tuning' if k in tuned else 'imu'}.{kind}.{k}" for k, _ in DATASHEET_KEYS[kind].values()}
+    keys = {**key, **{si: key[k] for si, (k, _) in DATASHEET_KEYS[kind].items()}}
+    shown = {key[k]: v for k, v in values.items()}
     return library_object(f"imu.{kind}", lambda: sensor_from_datasheet(kind, values), keys, shown)
 
 
 def imu_spec(imu) -> ImuSpec:
     """Check ``imu`` and build the true IMU's :class:`ImuSpec` (SI)."""
-    lo, hi = IMU_RATE_HZ
-    check(finite(imu.rate_hz) and lo <= imu.rate_hz <= hi, "imu.rate_hz",
-          f"must lie in [{lo}, {hi}] Hz, got {imu.rate_hz}")
-    return ImuSpec(*(_sensor(kind, dict(imu[kind]), f"imu.{kind}.{{}}".format) for kind in ("gyro", "accel")))
+    bounded("imu.rate_hz", imu.rate_hz, *IMU_RATE_HZ, "Hz")
+    return ImuSpec(*(_sensor(kind, dict(imu[kind])) for kind in ("gyro", "accel")))
 
 
 # --- tuning -----------------------------------------------------------------------------
@@ -231,11 +237,7 @@ def tuning_spec(tuning, imu) -> ImuSpec:
     triads = []
     for kind in ("gyro", "accel"):
         overrides = {k: v for k, v in dict(tuning[kind]).items() if v is not None}
-
-        def key_of(k, kind=kind, overrides=overrides):
-            return f"tuning.{kind}.{k}" if k in overrides else f"imu.{kind}.{k}"
-
-        triads.append(_sensor(kind, {**dict(imu[kind]), **overrides}, key_of))
+        triads.append(_sensor(kind, {**dict(imu[kind]), **overrides}, overrides))
     return ImuSpec(*triads)
 
 
@@ -254,12 +256,11 @@ class GnssConf:
     ``outages`` remove the log's epochs by the same rule (s from the first replayed IMU
     sample); ``rate_hz``, when given, decimates them (the first epoch at or after every
     multiple of ``1 / rate_hz`` from that sample; not above the log's own rate); each of
-    ``sd_{n,e,d}_m`` given replaces the file's sd of that axis (not given: the file's);
-    ``sd_scale`` multiplies the sds used (R = (sd_scale * sd)^2, sd_scale in (0, 1000]);
-    ``lever_arm_m`` given replaces a ``data.scenario``'s lever arm; ``lever_arm_sd_m`` is
-    the filter's initial lever-arm sd. ``gm_sd_*``, ``gm_tau_s`` and ``offset_s`` are
-    simulation keys: given to a replay, each is an error
-    (:data:`REPLAY_SIMULATION_KEYS`). "Given" means on the command line or in your own
+    ``sd_{n,e,d}_m`` given replaces the file's sd of that axis; ``sd_scale`` multiplies the
+    sds used (R = (sd_scale * sd)^2, sd_scale in (0, 1000]); ``lever_arm_m`` given replaces a
+    ``data.scenario``'s lever arm; ``lever_arm_sd_m`` is the filter's initial lever-arm sd.
+    ``gm_sd_*``, ``gm_tau_s`` and ``offset_s`` are simulation keys, errors when given to a
+    replay (:data:`REPLAY_SIMULATION_KEYS`). "Given" means on the command line or in your own
     experiment file, not a schema default or insim's presets.
 
     Velocity (``velocity``, ``sd_vel_{n,e,d}_mps``): in a simulation ``velocity: true``
@@ -314,9 +315,7 @@ def gnss_spec(g) -> GnssSpec:
         lever_arm_b=plain(g.lever_arm_m), outages=plain(g.outages),
         offset_s=g.offset_s, velocity=bool(g.velocity),
         sd_vel_ned=(g.sd_vel_n_mps, g.sd_vel_e_mps, g.sd_vel_d_mps)), _GNSS_KEYS)
-    check(finite(g.lever_arm_sd_m) and g.lever_arm_sd_m >= 0, "gnss.lever_arm_sd_m",
-          f"must be finite and non-negative, got {g.lever_arm_sd_m}")
-    bounded("gnss.lever_arm_sd_m", g.lever_arm_sd_m, *LEVER_ARM_SD_M, "m")
+    up_to("gnss.lever_arm_sd_m", g.lever_arm_sd_m, LEVER_ARM_SD_M[1], "m")
     bounded("gnss.sd_scale", g.sd_scale, *SD_SCALE, lo_open=True)
     return spec
 
@@ -371,19 +370,13 @@ def nav_sd(init) -> tuple:
 
 def check_filter(f) -> None:
     """Check ``filter`` (its bound by ``imu.rate_hz`` is a rule between groups)."""
-    check(finite(f.cov_rate_hz) and f.cov_rate_hz > 0, "filter.cov_rate_hz",
-          f"must be finite and positive, got {f.cov_rate_hz}")
-    bounded("filter.cov_rate_hz", f.cov_rate_hz, 0, IMU_RATE_HZ[1], "Hz", lo_open=True)
+    up_to("filter.cov_rate_hz", f.cov_rate_hz, IMU_RATE_HZ[1], "Hz", positive=True)
 
 
 def check_metrics(m) -> None:
     """Check ``metrics`` (its bound by the flight's or log's span is a rule between groups)."""
-    check(finite(m.skip_s) and m.skip_s >= 0, "metrics.skip_s",
-          f"must be finite and non-negative, got {m.skip_s}")
-    bounded("metrics.skip_s", m.skip_s, 0, MAX_SKIP_S, "s")
-    check(finite(m.rate_hz) and m.rate_hz > 0, "metrics.rate_hz",
-          f"must be finite and positive, got {m.rate_hz}")
-    bounded("metrics.rate_hz", m.rate_hz, 0, IMU_RATE_HZ[1], "Hz", lo_open=True)
+    up_to("metrics.skip_s", m.skip_s, MAX_SKIP_S, "s")
+    up_to("metrics.rate_hz", m.rate_hz, IMU_RATE_HZ[1], "Hz", positive=True)
     check(isinstance(m.exclude_inconsistent, bool), "metrics.exclude_inconsistent",
           f"must be true or false, got {m.exclude_inconsistent!r}")
 
@@ -523,9 +516,8 @@ def camera_spec(c):
     optics = {"focal_length_mm": base.focal_length_m * 1e3, "pixel_pitch_um": base.pixel_pitch_m * 1e6,
               "width_px": base.width_px, "height_px": base.height_px, **given}
     pp = _numbers("camera.principal_point_px", plain(c.principal_point_px), 2)
-    keys = {"focal_length_m": "camera.focal_length_mm", "pixel_pitch_m": "camera.pixel_pitch_um",
-            "width_px": "camera.width_px", "height_px": "camera.height_px",
-            "principal_point_px": "camera.principal_point_px"}
+    keys = {"focal_length_m": "camera.focal_length_mm", "pixel_pitch_m": "camera.pixel_pitch_um"}
+
     def si(value, scale: float) -> float:   # to 12 digits: 3.76 um is 3.76e-06 m, as the library's
         return float(f"{float(value) * scale:.12g}")
 
@@ -553,9 +545,7 @@ def camera_spec(c):
         bounded("camera.boresight_sd_deg", x, 0.0, BORESIGHT_MAX_DEG, "deg")
     error = None
     if c.boresight_error_deg is not None:
-        value = c.boresight_error_deg
-        value = plain(value) if isinstance(value, ListConfig | DictConfig) else value
-        error = _numbers("camera.boresight_error_deg", value, 3)
+        error = _numbers("camera.boresight_error_deg", plain(c.boresight_error_deg), 3)
         for x in error:
             bounded("camera.boresight_error_deg", x, -BORESIGHT_MAX_DEG, BORESIGHT_MAX_DEG, "deg")
     bounded("camera.lever_arm_sd_m", c.lever_arm_sd_m, 0.0, 1.0, "m")
@@ -564,9 +554,7 @@ def camera_spec(c):
     installation = library_object("camera", lambda: InstallationSpec(
         tuple(np.radians(sd)), None if error is None else tuple(np.radians(error)), float(c.lever_arm_sd_m),
         float(c.latency_s), float(c.jitter_sd_s)),
-        {"boresight_sd_rad": "camera.boresight_sd_deg", "boresight_error_rad": "camera.boresight_error_deg",
-         "lever_arm_sd_m": "camera.lever_arm_sd_m", "latency_s": "camera.latency_s",
-         "jitter_sd_s": "camera.jitter_sd_s"})
+        {"boresight_sd_rad": "camera.boresight_sd_deg", "boresight_error_rad": "camera.boresight_error_deg"})
     grid = _numbers("camera.image_grid", plain(c.image_grid), 2, integer=True)
     check(all(2 <= g <= IMAGE_GRID_MAX for g in grid), "camera.image_grid",
           f"must be two integers in [2, {IMAGE_GRID_MAX}] (columns, rows; corners included), got {grid}")
@@ -670,6 +658,7 @@ class DataConf:
 def _init_state(init, key: str) -> tuple:
     """The initial state ``init`` (a mapping of :data:`INIT_KEYS`, degrees) as the 9 SI values
     of :class:`~insim.simulation.replay.ReplaySpec`; errors name ``key`` or ``key.<name>``."""
+    init = plain(init)
     if not isinstance(init, Mapping):
         fail(key, f"must be a mapping of {', '.join(INIT_KEYS)}, got {shown(init)}")
     unknown = [k for k in init if k not in INIT_KEYS]
@@ -684,6 +673,15 @@ def _init_state(init, key: str) -> tuple:
             np.radians(x[6]), np.radians(x[7]), np.radians(x[8]))
 
 
+def scenario_meta(path) -> dict:
+    """The exported scenario ``data.scenario`` (:func:`insim.formats.logs.read_scenario_yaml`);
+    a file that cannot be read is an error naming the key."""
+    try:
+        return logs.read_scenario_yaml(path)
+    except (logs.DataError, OSError) as e:
+        fail("data.scenario", str(e))
+
+
 def check_data(d) -> None:
     """Check the values of ``data`` in every experiment (a bad value is an error even where it
     goes unused; the files are read by :func:`replay_spec`): the cut ``start_s``/``end_s`` and
@@ -692,19 +690,17 @@ def check_data(d) -> None:
 
     library_object("data", lambda: ReplaySpec.check_window(d.start_s, d.end_s))
     if d.init is not None:
-        init = plain(d.init) if isinstance(d.init, DictConfig) else d.init
-        si = _init_state(init, "data.init")
+        si = _init_state(d.init, "data.init")
         library_object("data", lambda: ReplaySpec.check_init(si),
-                       shown={f"data.init.{k}": init[k] for k in INIT_KEYS})
+                       shown={f"data.init.{k}": d.init[k] for k in INIT_KEYS})
 
 
 REPLAY_SIMULATION_KEYS = {
     "seed": "it seeds a simulation's random errors; a log is one realisation",
     "trajectory": "it sets the simulated flight; a replay flies the log, and `data.start_s` / `data.end_s` "
                   "select a window of it",
-    **{f"gnss.gm_sd_{a}_m": "it sets a simulated correlated GNSS error; a log's errors are its own"
-       for a in "ned"},
-    "gnss.gm_tau_s": "it sets a simulated correlated GNSS error; a log's errors are its own",
+    **dict.fromkeys([*(f"gnss.gm_sd_{a}_m" for a in "ned"), "gnss.gm_tau_s"],
+                    "it sets a simulated correlated GNSS error; a log's errors are its own"),
     "gnss.offset_s": "it shifts the simulated GNSS epochs; a replay uses the log's epochs, and "
                      "`gnss.rate_hz` decimates them",
     "export": "it is an option of experiment=export",
@@ -770,10 +766,7 @@ def replay_spec(d, rate_hz: float, g, skip_s: float, given=()):
     init_key, lever_key = "data.init", "gnss.lever_arm_m"
     lever = tuple(float(x) for x in g.lever_arm_m)
     if d.scenario:
-        try:
-            meta = logs.read_scenario_yaml(d.scenario)
-        except (logs.DataError, OSError) as e:
-            fail("data.scenario", str(e))
+        meta = scenario_meta(d.scenario)
         files = meta["files"]
         imu_path = imu_path or files.get("imu")
         gnss_path = gnss_path or files.get("gnss")
@@ -788,7 +781,7 @@ def replay_spec(d, rate_hz: float, g, skip_s: float, given=()):
     check(bool(gnss_path), "data.gnss", "is required for a replay (or give data.scenario)")
     init_t = None
     if init:
-        init_t = _init_state(plain(init) if isinstance(init, DictConfig) else init, init_key)
+        init_t = _init_state(init, init_key)
     elif not ref_path:
         fail("data.init", "is required when no data.reference is given")
     gnss_rate = None
@@ -901,7 +894,5 @@ def export_options(e) -> dict:
           f"must be {' or '.join(EXPORT_FORMATS)}, got {e.format!r}")
     check(e.run >= 0, "export.run", f"must be non-negative, got {e.run}")
     check(e.run < MAX_SEEDS, "export.run", f"must be less than {MAX_SEEDS}, got {e.run}")
-    check(finite(e.reference_rate_hz) and e.reference_rate_hz > 0, "export.reference_rate_hz",
-          f"must be finite and positive, got {e.reference_rate_hz}")
-    bounded("export.reference_rate_hz", e.reference_rate_hz, 0, IMU_RATE_HZ[1], "Hz", lo_open=True)
+    up_to("export.reference_rate_hz", e.reference_rate_hz, IMU_RATE_HZ[1], "Hz", positive=True)
     return plain(e)
