@@ -1,18 +1,16 @@
 """Monte Carlo execution: seeds x models, parallel, resumable (:func:`execute`), and a whole
 study (:func:`run_study`: the runs, then its tables, solutions and figures).
 
-One task is one run index r (:func:`insim.experiments.tasks.run_task`): it realises the
-scenario once (``SeedSequence(seed, spawn_key=(r,))``) and runs every requested model on the
-same measurements. Tasks go through joblib with the configured backend (``loky`` processes,
-``threading``, or ``dask`` via ``joblib.parallel_config(backend="dask")``; without an
-address a local cluster is started). Results travel back to the main process. In memory
-(:func:`run_study` without a directory) they are kept there; in a run directory each
-(model, run) is written atomically as ``runs/<model>_run<r>.npz``
-(:mod:`insim.experiments.storage`), and a rerun into the same directory reuses every stored
-result of this configuration and code and computes only what is missing, so an interrupted
-study resumes and the tables (:mod:`insim.experiments.tabulate`) come out identical. Run 0's
-results also carry the flown ground track, and the figure runs' the per-epoch figure series,
-so the figures (:mod:`insim.experiments.plots`) need nothing but the results.
+A task is one run index r (:func:`insim.experiments.tasks.run_task`): the scenario realised
+once (``SeedSequence(seed, spawn_key=(r,))``), every requested model run on its measurements.
+Tasks go through joblib (``loky`` processes, ``threading``, or ``dask`` via
+``joblib.parallel_config(backend="dask")``, on a local cluster without an address), and their
+results back to the main process. In a run directory each (model, run) is written there
+atomically as ``runs/<model>_run<r>.npz`` (:mod:`insim.experiments.storage`); a rerun into it
+reuses every stored result of this configuration and code and computes only the rest, so an
+interrupted study resumes with identical tables (:mod:`insim.experiments.tabulate`). Run 0's
+results carry the flown track and the figure runs' their figure series: the figures
+(:mod:`insim.experiments.plots`) need nothing else.
 """
 
 from __future__ import annotations
@@ -26,17 +24,7 @@ from pathlib import Path
 
 from . import progress, rundir
 from .results import RunResult, StudyResult
-from .rundir import RunDirLock
-from .storage import (
-    Note,
-    check_results,
-    foreign_error,
-    in_study,
-    run_path,
-    save_result,
-    scan_results,
-    stderr_note,
-)
+from .storage import Note, check_results, in_study, run_path, save_result, stderr_note
 from .study import StudyError, StudySpec, fingerprint
 from .tasks import run_task
 
@@ -81,12 +69,11 @@ def _backend(spec: StudySpec):
 
 @contextlib.contextmanager
 def _sigint_blocked(block: bool = True) -> Iterator[None]:
-    """SIGINT blocked in this thread while worker processes start: they inherit the mask
-    across fork and exec, and so do loky's threads started meanwhile, which start any later
-    worker. A terminal's Ctrl-C goes to the whole process group; a worker still importing
-    its modules printed its traceback beside the command's one line. The command still gets
-    it, through another thread or as soon as the block ends. POSIX only; elsewhere nothing
-    changes."""
+    """SIGINT blocked in this thread while worker processes start: they inherit the mask across
+    fork and exec, as do loky's threads started meanwhile (which start any later worker), so a
+    terminal's Ctrl-C, sent to the whole process group, no longer makes a worker still
+    importing its modules print a traceback beside the command's one line. The command still
+    gets it, through another thread or when the block ends. POSIX only."""
     if not (block and hasattr(signal, "pthread_sigmask")):
         yield
         return
@@ -102,49 +89,45 @@ def _sigint_blocked(block: bool = True) -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-def _note_files(note: Note, paths: list[Path], one: str, many: str) -> None:
-    """One note for stored results that are recomputed (``one``/``many``: what is wrong with
-    them, singular and plural)."""
-    if not paths:
-        return
-    names = ", ".join(f"runs/{p.name}" for p in paths[:3]) + (", ..." if len(paths) > 3 else "")
-    if len(paths) == 1:
-        note(f"{names} {one}; recomputing it")
-    else:
-        note(f"{len(paths)} stored results {many}: {names}; recomputing them")
+RECOMPUTED = {
+    "damaged": ("is damaged (empty, truncated or not an insim result)",
+                "are damaged (empty, truncated or not insim results)"),
+    "stale": ("was written by an older insim", "were written by an older insim"),
+    "other_code": ("was computed by other insim code (an edit or another release)",
+                   "were computed by other insim code (an edit or another release)"),
+    "unsmoothed": ("has no smoothed pass", "have no smoothed pass"),
+}
+"""What :func:`stored` notes of the stored results it recomputes, by kind
+(:func:`~insim.experiments.storage.scan_results`): singular, plural."""
 
 
 def stored(spec: StudySpec, out_dir: Path, note: Note | None = None) -> dict[tuple[str, int], RunResult]:
     """The results of this study stored in ``out_dir`` that can be used (this configuration,
-    layout and code; read whole). The others it uses are noted through ``note`` as they are
-    recomputed: a damaged file, one of an older layout, of other code or without a smoothed
-    pass the study needs. Raises :class:`~insim.experiments.rundir.RunDirError` if a stored
+    layout and code; read whole); those it recomputes are noted through ``note``
+    (:data:`RECOMPUTED`). Raises :class:`~insim.experiments.rundir.RunDirError` if a stored
     result belongs to another configuration."""
-    scan = scan_results(spec, out_dir, load=True)
-    if scan["foreign"]:
-        raise foreign_error(out_dir, scan["foreign"][0])
-    if note is not None:
-        _note_files(note, [p for p in scan["damaged"] if in_study(spec, p)],
-                    "is damaged (empty, truncated or not an insim result)",
-                    "are damaged (empty, truncated or not insim results)")
-        _note_files(note, [p for p in scan["stale"] if in_study(spec, p)],
-                    "was written by an older insim", "were written by an older insim")
-        _note_files(note, [p for p in scan["other_code"] if in_study(spec, p)],
-                    "was computed by other insim code (an edit or another release)",
-                    "were computed by other insim code (an edit or another release)")
-        _note_files(note, [p for p in scan["unsmoothed"] if in_study(spec, p)],
-                    "has no smoothed pass", "have no smoothed pass")
+    scan = check_results(spec, out_dir, load=True)
+    for kind, (one, many) in RECOMPUTED.items():
+        paths = [p for p in scan[kind] if in_study(spec, p)]
+        if note is None or not paths:
+            continue
+        names = ", ".join(f"runs/{p.name}" for p in paths[:3]) + (", ..." if len(paths) > 3 else "")
+        if len(paths) == 1:
+            note(f"{names} {one}; recomputing it")
+        else:
+            note(f"{len(paths)} stored results {many}: {names}; recomputing them")
     return scan["loaded"]
 
 
 def missing(spec: StudySpec, have) -> dict[int, list[str]]:
     """The runs still to compute, {run: [models]}: those of the study not in ``have``."""
-    todo: dict[int, list[str]] = {}
-    for run in range(spec.seeds):
-        for name in spec.models:
-            if (name, run) not in have:
-                todo.setdefault(run, []).append(name)
-    return todo
+    return {run: names for run in range(spec.seeds)
+            if (names := [name for name in spec.models if (name, run) not in have])}
+
+
+def _in_order(spec: StudySpec, results: dict) -> dict[tuple[str, int], RunResult]:
+    """The study's results, by model, then run."""
+    return {(m, r): results[(m, r)] for m in spec.models for r in range(spec.seeds)}
 
 
 def compute(spec: StudySpec, todo: dict[int, list[str]]) -> Iterator[tuple[int, dict[str, RunResult]]]:
@@ -190,7 +173,7 @@ def execute(spec: StudySpec, out_dir: Path, note: Note | None = stderr_note
         for name, res in result.items():
             save_result(run_path(out_dir, name, run), res, fps[name])
             results[(name, run)] = res
-    return {(m, r): results[(m, r)] for m in spec.models for r in range(spec.seeds)}
+    return _in_order(spec, results)
 
 
 def run_study(spec: StudySpec, out_dir: str | Path | None = None, note: Note | None = stderr_note,
@@ -209,11 +192,10 @@ def run_study(spec: StudySpec, out_dir: str | Path | None = None, note: Note | N
     if out_dir is None:
         results = {(name, run): res for run, result in compute(spec, missing(spec, {}))
                    for name, res in result.items()}
-        return tabulate.study_result(spec, {(m, r): results[(m, r)] for m in spec.models
-                                            for r in range(spec.seeds)})
+        return tabulate.study_result(spec, _in_order(spec, results))
     out_dir = Path(out_dir)
     check_results(spec, out_dir)  # refuse before writing anything, the lock file included
-    with RunDirLock(out_dir):
+    with rundir.RunDirLock(out_dir):
         results = execute(spec, out_dir, note)  # checks again, now under the lock
         result = tabulate.study_result(spec, results, out_dir)
         result.solutions = tabulate.write_solutions(result, out_dir)
@@ -229,11 +211,11 @@ def run_study(spec: StudySpec, out_dir: str | Path | None = None, note: Note | N
 
 
 # --- the run directory around a study -------------------------------------------------------
-def _draws_figures(spec) -> bool:
-    return bool(spec.figures) and spec.kind != "export"
-
-
-def _check(out_dir: Path, spec) -> None:
+def _check(out_dir: Path, spec, run_dir: bool = False) -> None:
+    """Check the stored results of ``out_dir`` (an export stores none) and, with ``run_dir``,
+    the directory itself first (:func:`insim.experiments.rundir.check_run_dir`)."""
+    if run_dir:
+        rundir.check_run_dir(out_dir, bool(spec.figures) and spec.kind != "export")
     if spec.kind != "export":
         check_results(spec, out_dir)
 
@@ -241,8 +223,7 @@ def _check(out_dir: Path, spec) -> None:
 def claim_run_dir(out_dir: Path, spec) -> None:
     """Before Hydra writes anything: check, lock (until the process ends) and check the
     stored results of the run directory ``out_dir``."""
-    rundir.check_run_dir(out_dir, _draws_figures(spec))
-    _check(out_dir, spec)  # refuse before writing anything, the lock file included
+    _check(out_dir, spec, run_dir=True)  # refuse before writing anything, the lock file included
     rundir.RunDirLock(out_dir).acquire()
     _check(out_dir, spec)  # again under the lock: nobody else writes from now on
 
@@ -250,8 +231,7 @@ def claim_run_dir(out_dir: Path, spec) -> None:
 @contextlib.contextmanager
 def guard_run_dir(out_dir: Path, spec) -> Iterator[None]:
     """Around a task: check the run directory, hold its lock, refuse foreign results."""
-    rundir.check_run_dir(out_dir, _draws_figures(spec))
-    _check(out_dir, spec)
+    _check(out_dir, spec, run_dir=True)
     with rundir.RunDirLock(out_dir):
         _check(out_dir, spec)
         yield

@@ -16,10 +16,6 @@ LINE_EVERY_S = 15.0
 """Least interval between two progress lines when stderr is not a terminal, s."""
 
 
-def _say(message: str) -> None:
-    print(f"insim: {message}", file=sys.stderr, flush=True)
-
-
 class Progress:
     """Progress of ``total`` units of work (``unit``, e.g. "run") named ``what``; a tqdm bar
     on a terminal, lines otherwise, nothing when ``enabled`` is false. Use as a context
@@ -74,25 +70,20 @@ class Progress:
         return text
 
 
-def kernels_compiled() -> bool:
-    """Whether numba has cached the filter's run loop on this machine (a first run compiles
-    it, which takes about a minute)."""
-    from ..base import compiled
-
-    return compiled.is_cached("insim.navigation.ekf", "_kernel")
-
-
-def compile_note(enabled: bool = True) -> None:
-    """Say that the first run compiles the kernels, when it will."""
-    if enabled and not kernels_compiled():
-        _say("first run on this machine: compiling the filter kernels (numba; about a minute, "
-             "cached for later runs)")
-
-
 def phase(message: str, enabled: bool = True) -> None:
     """Say what a slow phase is doing (drawing figures, ...)."""
     if enabled:
-        _say(message)
+        print(f"insim: {message}", file=sys.stderr, flush=True)
 
 
-__all__ = ["Progress", "compile_note", "kernels_compiled", "phase"]
+def compile_note(enabled: bool = True) -> None:
+    """Say that the first run compiles the kernels, when it will: numba has not cached the
+    filter's run loop on this machine (compiling it takes about a minute)."""
+    from ..base import compiled
+
+    if enabled and not compiled.is_cached("insim.navigation.ekf", "_kernel"):
+        phase("first run on this machine: compiling the filter kernels (numba; about a minute, "
+              "cached for later runs)")
+
+
+__all__ = ["Progress", "compile_note", "phase"]

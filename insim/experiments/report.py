@@ -78,9 +78,7 @@ def accuracy_table(summary: pd.DataFrame) -> pd.DataFrame:
                                                          initial=0.0) > 0)
     extra = (OUTAGE_ROWS if gaps else []) + (GROUND_ROWS if "ground_rmse_r_m_mean" in summary else [])
     for name, col, scale, unit in ACCURACY_ROWS + extra:
-        if f"{col}_mean" not in summary:
-            continue
-        if not np.isfinite(summary[f"{col}_mean"].to_numpy(float)).any():
+        if f"{col}_mean" not in summary or not np.isfinite(summary[f"{col}_mean"].to_numpy(float)).any():
             continue
         row = {"quantity": name, "unit": unit}
         for (_, s), lab in zip(summary.iterrows(), labels(summary), strict=True):
@@ -93,35 +91,29 @@ def accuracy_table(summary: pd.DataFrame) -> pd.DataFrame:
 
 def table1(models: dict) -> pd.DataFrame:
     """The paper's Table 1 for the configured models: which error blocks each one has."""
-    keys = []
-    for m in models.values():
-        for b in m.blocks:
-            if b.key not in keys:
-                keys.append(b.key)
-    keys.sort(key=lambda k: (QUANTITIES.index(k.split("/")[0]), k))
-    rows = []
-    for k in keys:
-        rows.append({"error block (3 states)": k,
-                     **{name: ("yes" if any(b.key == k for b in m.blocks) else "")
-                        for name, m in models.items()}})
+    keys = sorted({b.key for m in models.values() for b in m.blocks},
+                  key=lambda k: (QUANTITIES.index(k.split("/")[0]), k))
+    rows = [{"error block (3 states)": k,
+             **{name: ("yes" if any(b.key == k for b in m.blocks) else "") for name, m in models.items()}}
+            for k in keys]
     rows.append({"error block (3 states)": "total states (incl. 9 navigation)",
                  **{name: str(m.n_states) for name, m in models.items()}})
     return pd.DataFrame(rows)
 
 
 def compare_lines(compare: pd.DataFrame, metrics=("pos_rms_m", "heading_rms_deg")) -> list[str]:
+    """The console's paired differences of ``metrics``, with interval and test."""
     out = []
     for _, r in compare[compare.metric.isin(metrics)].iterrows():
         if not np.isfinite(r.mean_diff):
             continue
         a, b = label(r.model_a, r.get("pass_a")), label(r.model_b, r.get("pass_b"))
+        line = f"  {a} - {b} {r.metric}: {r.mean_diff:+.4g} "
         if r.n_pairs < 2:  # one run (a replayed log): the difference, no statistics
-            out.append(f"  {a} - {b} {r.metric}: {r.mean_diff:+.4g} "
-                       f"({100 * r.rel_diff:+.1f} %), one run: no interval or test")
-            continue
-        out.append(f"  {a} - {b} {r.metric}: {r.mean_diff:+.4g} "
-                   f"[{r.ci95_lo:+.4g}, {r.ci95_hi:+.4g}] ({100 * r.rel_diff:+.1f} %), "
-                   f"p = {r.p_value:.2g} (paired t), n = {r.n_pairs}")
+            out.append(line + f"({100 * r.rel_diff:+.1f} %), one run: no interval or test")
+        else:
+            out.append(line + f"[{r.ci95_lo:+.4g}, {r.ci95_hi:+.4g}] ({100 * r.rel_diff:+.1f} %), "
+                       f"p = {r.p_value:.2g} (paired t), n = {r.n_pairs}")
     return out
 
 
@@ -210,9 +202,7 @@ def smoother_lines(summary: pd.DataFrame) -> list[str]:
     lines = []
     by = summary.set_index(["model", "pass"])["pos_rms_m_mean"]
     for model in dict.fromkeys(summary["model"]):
-        if (model, "smoothed") not in by or (model, "forward") not in by:
-            continue
-        fw, sm = float(by[(model, "forward")]), float(by[(model, "smoothed")])
+        fw, sm = (float(by.get((model, p), np.nan)) for p in ("forward", "smoothed"))
         if np.isfinite(fw) and np.isfinite(sm) and sm > fw:
             lines.append(f"WARNING: {model}'s smoothed pass is WORSE than its forward pass (position "
                          f"RMS {_fmt(100 * sm, 'cm')} cm against {_fmt(100 * fw, 'cm')} cm): the smoother "
@@ -224,8 +214,8 @@ def smoother_lines(summary: pd.DataFrame) -> list[str]:
 def camera_line(result) -> str:
     """The console's account of a camera study: its exposures, GSD and map grid."""
     runs, spec = result.runs, result.spec
-    first = next((r.forward.series for r in result.results.values() if r.forward.series.has_photos), None)
-    epsg = None if first is None else first.photo_epsg
+    epsg = next((r.forward.series.photo_epsg for r in result.results.values()
+                 if r.forward.series.has_photos), None)
     grid = f", EO in EPSG:{int(epsg)}" if epsg is not None else ""
     gsd = float(np.nanmedian(runs["ground_gsd_m"].to_numpy(float)))
     n = int(np.nanmax(runs["ground_photos"].to_numpy(float)))
@@ -246,7 +236,7 @@ def console_summary(result, out_dir: Path | None = None) -> str:
              *coverage_lines(result.runs, result.outages, spec.skip_s),
              "", ("mean over runs [95 % BCa bootstrap interval]:" if spec.seeds > 1
                   else "one run (no intervals):"), markdown(acc)]
-    if getattr(result, "photos", None) is not None and "ground_photos" in result.runs:
+    if result.photos is not None and "ground_photos" in result.runs:
         lines += [camera_line(result)]
     paired = compare_lines(result.compare) if len(result.compare) else []
     if paired:
@@ -267,6 +257,5 @@ def markdown(df: pd.DataFrame) -> str:
     """A GitHub Markdown table (no extra dependency)."""
     cols = list(df.columns)
     lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
-    for _, r in df.iterrows():
-        lines.append("| " + " | ".join(str(r[c]) for c in cols) + " |")
+    lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for _, r in df.iterrows()]
     return "\n".join(lines) + "\n"

@@ -2,13 +2,12 @@
 pass with its ``runs.csv`` row (:class:`PassResult`), one (model, run) with its passes
 (:class:`RunResult`) and a whole study (:class:`StudyResult`).
 
-A :class:`RunSeries` holds, at the *epoch records* (the GNSS epochs and a 1 Hz grid,
-:func:`insim.base.records.record_indices`), what the tables need of every run; a *figure run*
-(``StudySpec.figure_runs``) also holds its full record (every ``metrics.rate_hz`` record:
-the solution, its errors, sigmas, sensor estimates, innovations), and run 0 the flown ground
-track. It saves to and loads from a ``.npz`` file (:meth:`RunSeries.save`,
-:meth:`RunSeries.load`) with the names of :meth:`RunSeries.arrays`, which are also the layout
-of a study's result files (:mod:`insim.experiments.storage`).
+A :class:`RunSeries` holds what the tables need of every run at the *epoch records* (the GNSS
+epochs and a 1 Hz grid, :func:`insim.base.records.record_indices`); a *figure run*
+(``StudySpec.figure_runs``) also its full record (every ``metrics.rate_hz`` record), run 0 the
+flown ground track. Its named arrays (:meth:`RunSeries.arrays`) are what :meth:`RunSeries.save`
+writes to a ``.npz`` file (:meth:`RunSeries.load`), and the layout of a study's result files
+(:mod:`insim.experiments.storage`).
 """
 
 from __future__ import annotations
@@ -32,6 +31,18 @@ GAP_COLUMNS = ["start_s", "end_s", "duration_s", "pos_max_m", "pos_end_m", "vel_
 """Columns of :attr:`RunSeries.outages` and of ``outages.csv`` (one row per GNSS gap,
 :func:`insim.analysis.metrics.outage_table`)."""
 _SENSOR_PREFIXES = {"sensor_estimate": "est_", "sensor_sd": "sd_", "sensor_truth": "true_"}
+
+
+def save_npz(path: str | Path, arrays: dict) -> None:
+    """Write named arrays to ``path`` as ``.npz``, atomically (into an open file: given a
+    name, ``np.savez`` would add ``.npz`` to the temporary one's)."""
+    from ..base.files import atomic_write
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+
+    atomic_write(Path(path), write)
 
 
 @dataclass
@@ -149,13 +160,7 @@ class RunSeries:
 
     def save(self, path: str | Path) -> None:
         """Write the series to ``path`` (``.npz``, atomically)."""
-        from ..base.files import atomic_write
-
-        def write(tmp: Path) -> None:
-            with open(tmp, "wb") as f:
-                np.savez(f, **self.arrays())  # type: ignore[arg-type]
-
-        atomic_write(Path(path), write)
+        save_npz(path, self.arrays())
 
     @classmethod
     def load(cls, path: str | Path) -> RunSeries:

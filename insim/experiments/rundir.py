@@ -1,21 +1,21 @@
 """The run directory: checked before any work, locked while a study writes into it.
 
-A study writes only into its run directory (``hydra.run.dir``). Before anything is
-computed, :func:`check_run_dir` makes sure the directory can hold the results: it is a
-directory (or can be created as one), it is writable by this process (``os.access``, the
-kernel's own answer, so root passes where the permission bits do not bind root, and a
-read-only file system fails for everybody), and ``runs/`` and, when figures are drawn,
-``figures/`` are directories too. :class:`RunDirLock` then takes an exclusive ``flock`` on
-``<run dir>/.insim.lock`` (the file holds the pid of the holder; it stays behind, empty of
-meaning once the process has ended: the lock is the kernel's and dies with the process). A
-second process that finds the directory locked stops with one line instead of mixing its
-results with the first one's. Stored results of another configuration are refused by
-:func:`insim.experiments.storage.check_results`.
+A study writes only into its run directory (``hydra.run.dir``). Before anything is computed,
+:func:`check_run_dir` makes sure it can hold the results: a directory (or one that can be
+created), writable by this process (``os.access``, the kernel's own answer: root passes where
+the permission bits do not bind root, a read-only file system fails for everybody), with
+``runs/`` and, when figures are drawn, ``figures/`` directories too. :class:`RunDirLock` then
+takes an exclusive ``flock`` on ``<run dir>/.insim.lock``, a file holding the holder's pid (it
+stays behind, meaningless once the process ended: the lock is the kernel's and dies with the
+process); a second process finding the directory locked stops with one line instead of mixing
+its results with the first one's. :func:`insim.experiments.storage.check_results` refuses
+stored results of another configuration.
 
-:func:`claim` (before Hydra creates anything, when the command line names the run
-directory) and :func:`guard` (around the task, for every run and every multirun job) do all
-of it; a problem is a :class:`RunDirError` of one line naming the key. The lock is
-re-entrant within one process, so claiming and guarding the same directory nest.
+:func:`insim.experiments.montecarlo.claim_run_dir` (before Hydra creates anything, when the
+command line names the run directory) and :func:`~insim.experiments.montecarlo.guard_run_dir`
+(around the task, for every run and multirun job) do all of it; a problem is a
+:class:`RunDirError` of one line naming the key. The lock is re-entrant within one process, so
+claiming and guarding the same directory nest.
 """
 
 from __future__ import annotations
@@ -37,20 +37,10 @@ def _key(path: Path) -> str:
 
 
 def check_run_dir(out_dir: Path, figures: bool = True) -> None:
-    """Check that ``out_dir`` can take a study's results; write nothing.
-
-    Parameters
-    ----------
-    out_dir : the run directory (need not exist yet).
-    figures : whether ``figures/`` will be written (then it must not be a file).
-
-    Raises
-    ------
-    RunDirError
-        When the directory is a file, a parent of it is a file, it (or the nearest existing
-        parent, if it does not exist yet) is not writable, or ``runs``, ``figures`` (with
-        ``figures``) or a table is in the way.
-    """
+    """Check, writing nothing, that ``out_dir`` (which need not exist yet) can take a study's
+    results: a :class:`RunDirError` when it or a parent of it is a file, it (or, before it
+    exists, its nearest existing parent) is not writable, or ``runs``, ``figures`` (with
+    ``figures``: it will be written) or a table is in the way."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise RunDirError(f"{_key(out_dir)} is a file, not a directory")
@@ -65,8 +55,7 @@ def check_run_dir(out_dir: Path, figures: bool = True) -> None:
         return
     if not os.access(out_dir, os.W_OK | os.X_OK):
         raise RunDirError(f"{_key(out_dir)} is not writable")
-    subdirs = ["runs"] + (["figures"] if figures else [])
-    for name in subdirs:
+    for name in ["runs"] + (["figures"] if figures else []):
         p = out_dir / name
         if p.is_symlink() and not p.exists():  # dangling, or a loop
             raise RunDirError(f"`{name}`: {p} is a symbolic link to nothing (or a loop of links); "
@@ -119,13 +108,14 @@ class RunDirLock:
         self._held[key] = (fd, 1)
 
     def release(self) -> None:
+        """Release one hold of the lock; the last one closes the file, releasing the flock."""
         key = os.path.realpath(self.out_dir)
         fd, n = self._held[key]
         if n > 1:
             self._held[key] = (fd, n - 1)
             return
         del self._held[key]
-        os.close(fd)  # releases the flock; the file stays (unlinking it would race)
+        os.close(fd)  # the file stays (unlinking it would race)
 
     def __enter__(self) -> RunDirLock:
         self.acquire()

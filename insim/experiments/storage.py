@@ -1,20 +1,16 @@
 """Stored results of a study: one file per (model, run), ``runs/<model>_run<r>.npz``, written
-atomically and checked when read.
+atomically (with the user's umask, which ``tempfile.mkstemp`` alone would make 0600) and
+checked when read.
 
-Storage safety: every result file carries the fingerprint of its configuration
-(:func:`insim.experiments.study.fingerprint`) and the version of the result layout
-(:data:`RESULTS_VERSION`). A run directory that holds results of another configuration is
-refused (:func:`check_results`, a :class:`~insim.experiments.rundir.RunDirError`), never
-overwritten; a damaged file (empty, truncated, not an insim result) or one of an older layout
-is recomputed, with a note on stderr; the tables check every stored fingerprint again when
-they are built. Files are written atomically and with the user's umask (like every other
-file; ``tempfile.mkstemp`` alone would leave 0600).
+Each file carries its configuration's fingerprint (:func:`insim.experiments.study.fingerprint`),
+the result layout's version (:data:`RESULTS_VERSION`) and the code's digest. A run directory
+holding another configuration's results is refused (:func:`check_results`, a
+:class:`~insim.experiments.rundir.RunDirError`), never overwritten; a damaged file (empty,
+truncated, not an insim result: :func:`load_result` returns None), one of an older layout or
+of other code is recomputed, with a note on stderr (:func:`scan_results` sorts them); the
+tables check every fingerprint again when they are built.
 :func:`insim.experiments.montecarlo.run_study` holds the run directory's lock
 (:class:`~insim.experiments.rundir.RunDirLock`) while it writes.
-
-A damaged file is one :func:`load_result` cannot read (None); :func:`scan_results` sorts the
-stored results of a run directory, and :func:`check_results` refuses a directory that holds
-another configuration's.
 """
 
 from __future__ import annotations
@@ -23,14 +19,14 @@ import json
 import re
 import sys
 import zipfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..base.files import atomic_write
-from .results import PassResult, RunResult, RunSeries
+from .results import PassResult, RunResult, RunSeries, save_npz
 from .rundir import RunDirError
 from .study import StudySpec, fingerprint
 
@@ -74,22 +70,27 @@ def save_result(path: Path, result: RunResult, fp: str) -> None:
     """Write one (model, run) result: its forward row and series and, if present, its
     smoothed pass, with the fingerprint, the layout version and the passes it holds
     (``_passes``)."""
-    arrays = result.forward.series.arrays()
-    passes = ["forward"]
+    arrays = {"_row": json.dumps(result.forward.row), "_fingerprint": fp, "_version": RESULTS_VERSION,
+              "_code": code_digest(), "_passes": "forward", **result.forward.series.arrays()}
     if result.smoothed is not None:
-        arrays["_row_smoothed"] = np.asarray(json.dumps(result.smoothed.row))
+        arrays["_passes"] = "forward,smoothed"
+        arrays["_row_smoothed"] = json.dumps(result.smoothed.row)
         arrays.update({SMOOTHED_PREFIX + k: v for k, v in result.smoothed.series.arrays().items()})
-        passes.append("smoothed")
-
-    def write(tmp):
-        with open(tmp, "wb") as f:
-            np.savez(f, _row=json.dumps(result.forward.row), _fingerprint=fp,
-                     _version=RESULTS_VERSION, _code=code_digest(), _passes=",".join(passes), **arrays)
-    atomic_write(path, write)
+    save_npz(path, arrays)
 
 
 _UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 """What reading a damaged result raises (empty: EOFError; truncated: BadZipFile, ...)."""
+
+
+def _header(z) -> tuple[str, int, tuple[str, ...], str]:
+    """``(fingerprint, version, passes, code)`` of an open result file: results written before
+    versions existed are version 1, before passes were stored hold the forward pass, and
+    before the code was stored have code ""."""
+    version = int(z["_version"]) if "_version" in z.files else 1
+    passes = tuple(str(z["_passes"]).split(",")) if "_passes" in z.files else ("forward",)
+    code = str(z["_code"]) if "_code" in z.files else ""
+    return str(z["_fingerprint"]), version, passes, code
 
 
 def load_result(path: Path) -> tuple[RunResult, str, int, str] | None:
@@ -97,31 +98,25 @@ def load_result(path: Path) -> tuple[RunResult, str, int, str] | None:
     cannot be read (missing, empty, truncated, not an insim result)."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            files = z.files
             forward = PassResult(json.loads(str(z["_row"])), RunSeries.from_arrays(
-                {k: z[k] for k in files if not k.startswith(("_", SMOOTHED_PREFIX))}))
+                {k: z[k] for k in z.files if not k.startswith(("_", SMOOTHED_PREFIX))}))
             smoothed = None
-            if "_row_smoothed" in files:
+            if "_row_smoothed" in z.files:
                 n = len(SMOOTHED_PREFIX)
                 smoothed = PassResult(json.loads(str(z["_row_smoothed"])), RunSeries.from_arrays(
-                    {k[n:]: z[k] for k in files if k.startswith(SMOOTHED_PREFIX)}))
-            version = int(z["_version"]) if "_version" in files else 1
-            code = str(z["_code"]) if "_code" in files else ""
-            return RunResult(forward, smoothed), str(z["_fingerprint"]), version, code
+                    {k[n:]: z[k] for k in z.files if k.startswith(SMOOTHED_PREFIX)}))
+            fp, version, _, code = _header(z)
+            return RunResult(forward, smoothed), fp, version, code
     except (*_UNREADABLE, TypeError):  # TypeError: a series this layout does not have
         return None
 
 
 def stored_header(path: Path) -> tuple[str, int, tuple[str, ...], str] | None:
-    """``(fingerprint, version, passes, code)`` of a stored result, reading nothing else (None
-    if the file cannot be read; results written before versions existed are version 1, before
-    passes were stored hold the forward pass, and before the code was stored have code "")."""
+    """``(fingerprint, version, passes, code)`` of a stored result (:func:`_header`), reading
+    nothing else; None if the file cannot be read."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            version = int(z["_version"]) if "_version" in z.files else 1
-            passes = tuple(str(z["_passes"]).split(",")) if "_passes" in z.files else ("forward",)
-            code = str(z["_code"]) if "_code" in z.files else ""
-            return str(z["_fingerprint"]), version, passes, code
+            return _header(z)
     except _UNREADABLE:
         return None
 
@@ -140,12 +135,6 @@ def stderr_note(message: str) -> None:
     print(f"insim: note: {message}", file=sys.stderr)
 
 
-def _fingerprints(spec: StudySpec, names: Iterable[str]) -> dict[str, str | None]:
-    """Fingerprints by model name; None for a name the configuration does not define."""
-    known = spec.config.get("model", {}) if spec.config else {}
-    return {m: fingerprint(spec, m) if m in known else None for m in names}
-
-
 def in_study(spec: StudySpec, path: Path) -> tuple[str, int] | None:
     """(model, run) of a stored result's name if the study uses it, else None."""
     m = RUN_FILE.match(Path(path).name)
@@ -155,19 +144,16 @@ def in_study(spec: StudySpec, path: Path) -> tuple[str, int] | None:
 
 
 def scan_results(spec: StudySpec, out_dir: Path, load: bool = False) -> dict:
-    """Classify every stored result ``runs/<model>_run<r>.npz`` of a run directory.
-
-    Returns lists of paths under ``"current"`` (this configuration, this layout, this code),
-    ``"stale"`` (this configuration, an older layout: recompute), ``"other_code"`` (this
-    configuration, computed by other code: recompute), ``"unsmoothed"`` (this
-    configuration without the smoothed pass a study with the smoother needs: recompute),
-    ``"damaged"`` (cannot be read: recompute) and ``"foreign"`` (another configuration: its
-    fingerprint differs from this study's for that model, or the model is unknown to this
-    configuration). The smoother is not part of the fingerprint: the forward pass does not
-    depend on it, and a study without the smoother uses the forward pass of any result.
-    Temporary files of an interrupted write are ignored. With ``load``, the current results
-    the study uses are read whole (``"loaded"``: (model, run) -> RunResult), and one whose
-    data cannot be read beyond its header is damaged too.
+    """Sort every stored result ``runs/<model>_run<r>.npz`` of a run directory into lists of
+    paths: ``"current"`` (this configuration, layout and code), ``"stale"`` (an older
+    layout), ``"other_code"``, ``"unsmoothed"`` (without the smoothed pass a study with the
+    smoother needs), ``"damaged"`` (unreadable) and ``"foreign"`` (another configuration: its
+    fingerprint differs from this study's for that model, or the model is unknown here); all
+    but current and foreign are recomputed. The smoother is not in the fingerprint: the
+    forward pass does not depend on it, and a study without it uses the forward pass of any
+    result. Temporary files of an interrupted write are ignored. With ``load``, the current
+    results the study uses are read whole (``"loaded"``: (model, run) -> RunResult); one
+    unreadable beyond its header is damaged too.
     """
     out: dict = {"current": [], "stale": [], "other_code": [], "unsmoothed": [], "damaged": [],
                  "foreign": [], "loaded": {}}
@@ -176,7 +162,8 @@ def scan_results(spec: StudySpec, out_dir: Path, load: bool = False) -> dict:
         return out
     files = {p: m["model"] for p in sorted(runs_dir.iterdir())
              if (m := RUN_FILE.match(p.name)) is not None}
-    fps = _fingerprints(spec, set(files.values()))
+    known = spec.config.get("model", {}) if spec.config else {}
+    fps = {m: fingerprint(spec, m) if m in known else None for m in set(files.values())}
     code = code_digest()
     for p, model in files.items():
         header = stored_header(p)
@@ -202,21 +189,14 @@ def scan_results(spec: StudySpec, out_dir: Path, load: bool = False) -> dict:
     return out
 
 
-def foreign_error(out_dir: Path, path: Path) -> RunDirError:
-    return RunDirError(f"`hydra.run.dir`: {out_dir} holds results of another configuration "
-                       f"(runs/{path.name}); choose another run directory, or delete runs/ to "
-                       "start over")
-
-
-def check_results(spec: StudySpec, out_dir: Path) -> dict[str, list[Path]]:
-    """Refuse a run directory that holds another configuration's results.
-
-    Returns :func:`scan_results`'s classification; raises
-    :class:`~insim.experiments.rundir.RunDirError` (one line, naming the first foreign file)
-    if any stored result is foreign. Results of the same configuration for models or runs
-    this study does not use are accepted (a subset, or fewer seeds, of an earlier study).
-    """
-    scan = scan_results(spec, out_dir)
+def check_results(spec: StudySpec, out_dir: Path, load: bool = False) -> dict:
+    """:func:`scan_results`, refusing a run directory that holds another configuration's
+    results: a :class:`~insim.experiments.rundir.RunDirError` of one line naming the first
+    foreign file. Results of this configuration for models or runs the study does not use
+    are accepted (a subset, or fewer seeds, of an earlier study)."""
+    scan = scan_results(spec, out_dir, load)
     if scan["foreign"]:
-        raise foreign_error(out_dir, scan["foreign"][0])
+        raise RunDirError(f"`hydra.run.dir`: {out_dir} holds results of another configuration "
+                          f"(runs/{scan['foreign'][0].name}); choose another run directory, or "
+                          "delete runs/ to start over")
     return scan

@@ -55,14 +55,14 @@ class StudySpec:
 def fingerprint(spec: StudySpec, model: str) -> str:
     """A short hash of everything that determines one model's per-run results: the scenario
     (trajectory, IMU, GNSS, initial errors, base seed), the filter tuning and that model's
-    blocks, and the camera when there is one (``camera=none`` is left out, so a study
-    without a camera keeps the fingerprint it had before cameras existed); not seeds,
-    n_jobs, backend, figures, the solution files' format, which runs the means keep
-    (``metrics.exclude_inconsistent``), the other models, or the smoother (it adds a pass
-    without changing the forward one; a result without the smoothed pass a study needs is
-    recomputed, :func:`insim.experiments.storage.scan_results`). A resumed run reuses a stored
-    result only when its fingerprint matches; a run directory holding results of another
-    fingerprint is refused (:func:`insim.experiments.storage.check_results`)."""
+    blocks, and the camera (``camera=none`` is left out: a study without one keeps the
+    fingerprint it had before cameras existed). Not seeds, n_jobs, backend, figures, the
+    solution files' format, ``metrics.exclude_inconsistent`` (which runs the means keep), the
+    other models, or the smoother (it adds a pass without changing the forward one; a result
+    lacking a smoothed pass the study needs is recomputed,
+    :func:`insim.experiments.storage.scan_results`). A resumed run reuses a stored result only
+    when its fingerprint matches; a run directory holding another fingerprint's results is
+    refused (:func:`insim.experiments.storage.check_results`)."""
     cfg = {k: v for k, v in spec.config.items()
            if k not in ("seeds", "n_jobs", "backend", "dask_address", "figures", "progress",
                         "figure_runs", "compare", "name", "models", "model", "smoother", "solutions")}

@@ -1,22 +1,19 @@
-"""The tables of a study, written from its stored results alone (:func:`build`), and its
-solution files (:func:`write_solutions`).
+"""The tables of a study from its results (:func:`study_result`) and its solution files
+(:func:`write_solutions`).
 
-Each run gets a verdict (:func:`insim.analysis.consistency.consistency_verdict`): ``status`` ok,
+Each run has a verdict (:func:`insim.analysis.consistency.consistency_verdict`): ``status`` ok,
 inconsistent (a chi-square consistency test failed) or diverged (a divergence test of the
-filter tripped), with the ``reason``. Diverged runs stay out of every mean; inconsistent runs
-are kept by default (``StudySpec.exclude_inconsistent`` leaves them out), counted, and
-reported loudly on the console.
+filter tripped), with the ``reason``. Diverged runs stay out of every mean; inconsistent ones
+are kept (``StudySpec.exclude_inconsistent`` leaves them out), counted and reported loudly on
+the console.
 
-Tables (the output contract of the README): ``runs.csv``, ``summary.csv`` (counts; mean and 95 %
-interval over the runs kept), ``compare.csv`` (paired differences by run: mean, t
-interval, two-sided paired t-test p-value, and the Wilcoxon signed-rank p-value beside it)
-and ``nees.csv`` (run-averaged NEES/9 and NIS/3 per epoch with their chi-square bands).
-
-Intervals (:mod:`insim.analysis.statistics`): ``summary.csv``'s ``<metric>_ci95_lo/_hi`` are
-BCa bootstrap intervals of the mean (``scipy.stats.bootstrap``, a fixed seed, so the tables are
-byte-identical on a rerun; every bound within the range of the run values, so an RMS interval
-never goes negative); ``compare.csv`` keeps the Student-t interval and paired t-test of the
-paired differences, with the Wilcoxon signed-rank p-value beside them.
+Tables (the README's output contract, intervals from :mod:`insim.analysis.statistics`):
+``runs.csv``; ``summary.csv``, counts and per metric the mean over the runs kept with its BCa
+bootstrap 95 % interval ``<metric>_ci95_lo/_hi`` (``scipy.stats.bootstrap`` with a fixed seed,
+so a rerun's tables are byte-identical; bounds within the range of the run values, so an RMS
+interval never goes negative); ``compare.csv``, paired differences by run: mean, Student-t
+interval, two-sided paired t-test p-value and the Wilcoxon signed-rank p-value beside them;
+``nees.csv``, run-averaged NEES/9 and NIS/3 per epoch with their chi-square bands.
 """
 
 from __future__ import annotations
@@ -78,8 +75,8 @@ def run_status(runs: pd.DataFrame) -> pd.Series:
 
 
 def _kept(runs: pd.DataFrame, exclude_inconsistent: bool) -> pd.Series:
-    status = run_status(runs)
-    return (status == "ok") | ((status == "inconsistent") & (not exclude_inconsistent))
+    """Which runs count in the means (as :func:`insim.experiments.results.kept`)."""
+    return run_status(runs).isin(["ok"] if exclude_inconsistent else ["ok", "inconsistent"])
 
 
 def _with_pass(runs: pd.DataFrame) -> pd.DataFrame:
@@ -96,10 +93,9 @@ def summary_table(runs: pd.DataFrame, exclude_inconsistent: bool = False) -> pd.
     status = run_status(runs)
     kept = _kept(runs, exclude_inconsistent)
     for (name, pass_), g in runs.groupby(["model", "pass"], sort=False):
-        st = status[g.index]
+        counts = status[g.index].value_counts()
         row = {"model": name, "pass": pass_, "n_runs": len(g),
-               "n_diverged": int((st == "diverged").sum()),
-               "n_inconsistent": int((st == "inconsistent").sum()), "n_ok": int((st == "ok").sum())}
+               **{f"n_{k}": int(counts.get(k, 0)) for k in ("diverged", "inconsistent", "ok")}}
         ok = g[kept[g.index]]
         for c in metric_columns(runs):
             row[f"{c}_mean"], row[f"{c}_ci95_lo"], row[f"{c}_ci95_hi"] = mean_interval(ok[c].to_numpy(float))
@@ -130,13 +126,15 @@ def compare_table(runs: pd.DataFrame, pairs, exclude_inconsistent: bool = False)
     runs = _with_pass(runs)
     kept = _kept(runs, exclude_inconsistent)
     passes = [p for p in PASSES if (runs["pass"] == p).any()]
+
+    def side(model: str, pass_: str) -> tuple[pd.DataFrame, pd.Series]:
+        """The rows of one model's pass by seed, and which are kept."""
+        rows = (runs.model == model) & (runs["pass"] == pass_)
+        by_seed = runs[rows].set_index("seed")
+        return by_seed, kept[rows].set_axis(by_seed.index)
+
     for a, pa, b, pb in compared_pairs(pairs, passes, runs["model"].unique()):
-        sa = (runs.model == a) & (runs["pass"] == pa)
-        sb = (runs.model == b) & (runs["pass"] == pb)
-        A = runs[sa].set_index("seed")
-        B = runs[sb].set_index("seed")
-        kA = kept[sa].set_axis(A.index)
-        kB = kept[sb].set_axis(B.index)
+        (A, kA), (B, kB) = side(a, pa), side(b, pb)
         both = A.index.intersection(B.index)
         ok = both[(kA.loc[both] & kB.loc[both]).to_numpy()]
         for c in metric_columns(runs):
@@ -169,40 +167,33 @@ def _nees_frame(results: dict, spec: StudySpec, name: str) -> pd.DataFrame | Non
           if kept(results[(name, r)].row, spec.exclude_inconsistent)]
     if not ok:
         return None
-    t = ok[0].t_s
-    ne = np.array([s.nees_nav for s in ok])
     n = len(ok)
     lo, hi = consistency.chi2_band(n, N_NAV)
-    with warnings.catch_warnings():  # an epoch without any NEES (no truth) is NaN
+    nis_lo, nis_hi = consistency.chi2_band(n, 3)
+    with warnings.catch_warnings():  # NaN at an epoch without NEES (no truth) or NIS (a GNSS gap)
         warnings.simplefilter("ignore", RuntimeWarning)
-        anees = np.nanmean(ne, axis=0)
-    df = pd.DataFrame({"model": name, "t_s": t, "anees_nav": anees,
-                       "lo95": lo, "hi95": hi, "n_runs": n})
-    nis = np.array([s.nis_epoch for s in ok])
-    nlo, nhi = consistency.chi2_band(n, 3)
-    with warnings.catch_warnings():  # an epoch record inside a GNSS gap has no NIS
-        warnings.simplefilter("ignore", RuntimeWarning)
-        df["anis"] = np.nanmean(nis, axis=0)
-    df["nis_lo95"], df["nis_hi95"] = nlo, nhi
-    return df
+        anees = np.nanmean(np.array([s.nees_nav for s in ok]), axis=0)
+        anis = np.nanmean(np.array([s.nis_epoch for s in ok]), axis=0)
+    return pd.DataFrame({"model": name, "t_s": ok[0].t_s, "anees_nav": anees, "lo95": lo, "hi95": hi,
+                         "n_runs": n, "anis": anis, "nis_lo95": nis_lo, "nis_hi95": nis_hi})
 
 
-def _in_table_order(results: dict, model_order, smoothed: bool):
-    """``(model, pass, seed, result)`` of every stored run: by model (in ``model_order``),
-    then pass, then seed; the order of the per-run tables' rows."""
+def _per_run_table(results: dict, model_order, smoothed: bool, frame, counter: str,
+                   empty: list[str]) -> pd.DataFrame:
+    """The rows ``frame(series)`` of every stored run (None: it has none), each numbered in
+    its run (column ``counter``) after the key columns ``model, pass, seed``; by model (in
+    ``model_order``), pass, then seed, the order of the per-run tables. Empty, with the
+    columns ``empty``, when no run has any."""
+    frames = []
     for name in model_order:
         for pass_, res_of in by_pass(results, smoothed).items():
-            for (m, r), res in sorted(res_of.items(), key=lambda kv: kv[0][1]):
-                if m == name:
-                    yield name, pass_, r, res
-
-
-def _keyed(df: pd.DataFrame, model: str, pass_: str, seed: int) -> pd.DataFrame:
-    """``df`` with the key columns ``model, pass, seed`` first."""
-    df.insert(0, "seed", seed)
-    df.insert(0, "pass", pass_)
-    df.insert(0, "model", model)
-    return df
+            for r in sorted(r for m, r in res_of if m == name):
+                if (df := frame(res_of[(name, r)].series)) is not None:
+                    df.insert(0, counter, np.arange(len(df)))
+                    for at, (key, value) in enumerate([("model", name), ("pass", pass_), ("seed", r)]):
+                        df.insert(at, key, value)
+                    frames.append(df)
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=empty)
 
 
 def outages_table(results: dict, model_order, smoothed: bool = False) -> pd.DataFrame:
@@ -210,15 +201,10 @@ def outages_table(results: dict, model_order, smoothed: bool = False) -> pd.Data
     (its number in the run) and :data:`GAP_COLUMNS` (times from the start, s; errors at the
     gap's last record and its worst inside it). Empty, with these columns, when no run had a
     gap."""
-    frames = []
-    for name, pass_, r, res in _in_table_order(results, model_order, smoothed):
-        if len(res.series.outages):
-            df = pd.DataFrame(res.series.outages, columns=GAP_COLUMNS)
-            df.insert(0, "outage", np.arange(len(df)))
-            frames.append(_keyed(df, name, pass_, r))
-    if not frames:
-        return pd.DataFrame(columns=["model", "pass", "seed", "outage", *GAP_COLUMNS])
-    return pd.concat(frames, ignore_index=True)
+    return _per_run_table(
+        results, model_order, smoothed,
+        lambda s: pd.DataFrame(s.outages, columns=GAP_COLUMNS) if len(s.outages) else None,
+        "outage", ["model", "pass", "seed", "outage", *GAP_COLUMNS])
 
 
 PHOTO_KEYS = ["model", "pass", "seed", "photo", "strip", "time_s"]
@@ -232,18 +218,15 @@ def photos_table(results: dict, model_order, smoothed: bool = False) -> pd.DataF
     (:data:`insim.analysis.georef.scoring.PHOTO_COLUMNS`)."""
     from ..analysis.georef.scoring import PHOTO_COLUMNS
 
-    frames = []
-    for name, pass_, r, res in _in_table_order(results, model_order, smoothed):
-        s = res.series
-        if s.has_photos:
-            df = pd.DataFrame(np.asarray(s.photos, float), columns=list(PHOTO_COLUMNS))
-            df.insert(0, "time_s", np.asarray(s.photo_t_s, float))
-            df.insert(0, "strip", np.asarray(s.photo_strip, np.int64))
-            df.insert(0, "photo", np.arange(len(df)))
-            frames.append(_keyed(df, name, pass_, r))
-    if not frames:
-        return pd.DataFrame(columns=[*PHOTO_KEYS, *PHOTO_COLUMNS])
-    return pd.concat(frames, ignore_index=True)
+    def frame(s: RunSeries) -> pd.DataFrame | None:
+        if not s.has_photos:
+            return None
+        df = pd.DataFrame(np.asarray(s.photos, float), columns=list(PHOTO_COLUMNS))
+        df.insert(0, "time_s", np.asarray(s.photo_t_s, float))
+        df.insert(0, "strip", np.asarray(s.photo_strip, np.int64))
+        return df
+
+    return _per_run_table(results, model_order, smoothed, frame, "photo", [*PHOTO_KEYS, *PHOTO_COLUMNS])
 
 
 def study_result(spec: StudySpec, results: dict[tuple[str, int], RunResult],
@@ -258,10 +241,7 @@ def study_result(spec: StudySpec, results: dict[tuple[str, int], RunResult],
                          results, out_dir, photos)
     if out_dir is not None:
         for name, df in result.tables().items():
-            if name == "photos":
-                write_photos(df, Path(out_dir) / "photos.csv")
-            else:
-                write_csv(df, Path(out_dir) / f"{name}.csv")
+            (write_photos if name == "photos" else write_csv)(df, Path(out_dir) / f"{name}.csv")
     return result
 
 
@@ -280,15 +260,14 @@ def write_photos(df: pd.DataFrame, path: Path) -> None:
 
 
 def write_solutions(result: StudyResult, out_dir: Path) -> list[Path]:
-    """Write ``solutions/<model>_<pass>_<run>.nav`` and ``.csv``
-    (:func:`insim.formats.solutions.write_solution`), and with ``solutions.format=sbet``
-    ``.out`` (an Applanix SBET, :func:`insim.formats.sbet.write_sbet`, the same records), for
-    every result that carries the solution (the figure runs; a replay's one run), for each
-    pass of the study; with a camera also ``eo/<model>_<pass>_<run>.csv`` and ``_geo.txt``
-    (:func:`write_eo`). A replay writes every record (``metrics.rate_hz``); a simulated study
-    its epoch records (the GNSS epochs, 1 Hz inside gaps), which keeps the files of a long
-    study small. Times are the run's own (a log's GPS seconds). Diverged records are left
-    out. Returns the paths written."""
+    """Write, for each pass of every result that carries the solution (the figure runs; a
+    replay's one run), ``solutions/<model>_<pass>_<run>.nav`` and ``.csv``
+    (:func:`insim.formats.solutions.write_solution`), with ``solutions.format=sbet`` also
+    ``.out`` (an Applanix SBET of the same records, :func:`insim.formats.sbet.write_sbet`), and
+    with a camera ``eo/<model>_<pass>_<run>.csv`` and ``_geo.txt`` (:func:`write_eo`). A replay
+    writes every record (``metrics.rate_hz``), a simulated study its epoch records (the GNSS
+    epochs, 1 Hz inside gaps: small files for a long study); times are the run's own (a log's
+    GPS seconds), diverged records left out. Returns the paths written."""
     written: list[Path] = []
     for pass_, passes in result.passes().items():
         for (model, run), res in sorted(passes.items(), key=lambda kv: (kv[0][1], kv[0][0])):
@@ -304,43 +283,35 @@ EO_COLUMNS = ["photo", "time_s", "easting_m", "northing_m", "height_m", "omega_d
 """Columns of ``eo/<model>_<pass>_<run>.csv``."""
 
 
-def photo_name(k: int) -> str:
-    """The image name of exposure ``k`` of a run in the EO files (``photo_00012.jpg``)."""
-    return f"photo_{k:05d}.jpg"
-
-
 def write_eo(s: RunSeries, stem: Path) -> list[Path]:
-    """The exterior orientations of a figure run's exposures (none without them):
-    ``<stem>.csv`` (:data:`EO_COLUMNS`: the image, its recorded time from the start, the
-    perspective centre's easting, northing and ellipsoidal height in the map grid, omega,
-    phi, kappa, the camera's yaw, pitch, roll, the predicted sds, the grid as
-    ``EPSG:<code>``) and ``<stem>_geo.txt`` in OpenDroneMap's image geolocation layout: the
-    grid on the first line (``EPSG:<code>``), then per image ``name x y z yaw pitch roll
-    horizontal_accuracy vertical_accuracy`` (degrees and metres). ODM's documentation names
-    these angles yaw, pitch, roll since 2023 (before: omega, phi, kappa), and its reader
-    (``opendm/geo.py``) turns them into omega, phi, kappa with Baeumker's matrix for a camera
-    whose image top points forward: so they are the yaw (heading), pitch and roll of the
-    camera's forward-right-down axes in the local level, which the CSV gives beside omega,
-    phi, kappa. The accuracies are the predicted sds, horizontal the larger of easting's and
-    northing's."""
+    """The exterior orientations of a figure run's exposures (none without them): ``<stem>.csv``
+    (:data:`EO_COLUMNS`: the image ``photo_<k>.jpg``, its recorded time from the start, the
+    perspective centre's easting, northing and ellipsoidal height in the map grid, omega, phi,
+    kappa, the camera's yaw, pitch, roll, the predicted sds, the grid as ``EPSG:<code>``) and
+    ``<stem>_geo.txt``, OpenDroneMap's image geolocation file: the grid (``EPSG:<code>``), then
+    per image ``name x y z yaw pitch roll horizontal_accuracy vertical_accuracy`` (degrees,
+    metres). ODM's documentation names these angles yaw, pitch, roll since 2023 (omega, phi,
+    kappa before) and its reader (``opendm/geo.py``) turns them into omega, phi, kappa with
+    Baeumker's matrix for a camera whose image top points forward: they are the yaw (heading),
+    pitch and roll of the camera's forward-right-down axes in the local level, which the CSV
+    gives beside omega, phi, kappa. The accuracies are the predicted sds, horizontal the larger
+    of easting's and northing's."""
     if s.photo_eo is None or not len(s.photo_eo):
         return []
     from ..analysis.georef.scoring import PHOTO_COLUMNS
 
-    stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     sd = np.asarray(s.photos, float)[:, [PHOTO_COLUMNS.index(c) for c in (
         "sd_e_m", "sd_n_m", "sd_h_m", "sd_omega_deg", "sd_phi_deg", "sd_kappa_deg")]]
     eo = np.asarray(s.photo_eo, float)
-    keep = np.all(np.isfinite(eo), axis=1)
     crs = f"EPSG:{int(s.photo_epsg)}"
-    names = [photo_name(k) for k in range(len(eo))]
     rows, geo = [], [crs]
-    for k in np.flatnonzero(keep):
+    for k in np.flatnonzero(np.all(np.isfinite(eo), axis=1)):
+        name = f"photo_{k:05d}.jpg"
         angles = np.degrees(eo[k, 3:])      # omega, phi, kappa, yaw, pitch, roll
-        rows.append(",".join([names[k], f"{float(s.photo_t_s[k]):.6f}", *(f"{v:.4f}" for v in eo[k, :3]),
+        rows.append(",".join([name, f"{float(s.photo_t_s[k]):.6f}", *(f"{v:.4f}" for v in eo[k, :3]),
                               *(f"{v:.8f}" for v in angles), *(f"{v:.6g}" for v in sd[k]), crs]))
-        geo.append(" ".join([names[k], *(f"{v:.4f}" for v in eo[k, :3]), *(f"{v:.8f}" for v in angles[3:]),
+        geo.append(" ".join([name, *(f"{v:.4f}" for v in eo[k, :3]), *(f"{v:.8f}" for v in angles[3:]),
                              f"{max(sd[k, 0], sd[k, 1]):.4f}", f"{sd[k, 2]:.4f}"]))
     csv, txt = stem.with_suffix(".csv"), stem.parent / f"{stem.name}_geo.txt"
     csv.write_text(",".join(EO_COLUMNS) + "\n" + "".join(r + "\n" for r in rows))
@@ -357,15 +328,12 @@ def _write_solution(spec: StudySpec, s: RunSeries, stem: Path) -> list[Path]:
         keep &= s.rec_epoch.astype(bool)
     sensors = {q: (s.sensor_estimate[q][keep], s.sensor_sd[q][keep]) for q in QUANTITIES
                if q in s.sensor_estimate}
-    time = s.rec_t_s[keep] + float(s.t0_s)
-    written = list(write_solution(
-        stem, time, s.sol_lla[keep], s.sol_vel_n[keep],
-        s.sol_rph[keep], s.sigma[keep][:, :3], s.sigma[keep][:, 3:6],
-        s.rph_sigma[keep], sensors))
+    time, lla, vel, rph = s.rec_t_s[keep] + float(s.t0_s), s.sol_lla[keep], s.sol_vel_n[keep], s.sol_rph[keep]
+    written = list(write_solution(stem, time, lla, vel, rph, s.sigma[keep][:, :3], s.sigma[keep][:, 3:6],
+                                  s.rph_sigma[keep], sensors))
     if spec.solutions_format == "sbet" and keep.any():
         from ..formats.sbet import write_sbet
 
-        path = stem.with_suffix(".out")
-        write_sbet(path, time, s.sol_lla[keep], s.sol_vel_n[keep], s.sol_rph[keep])
-        written.append(path)
+        written.append(stem.with_suffix(".out"))
+        write_sbet(written[-1], time, lla, vel, rph)
     return written

@@ -134,16 +134,15 @@ def camera_run(spec: StudySpec, sc, run: int) -> CameraRun:
 
 
 def run_task(spec: StudySpec, run: int, models: list[str], full: bool) -> dict[str, RunResult]:
-    """Realise run ``run`` (or load the replayed log) and run the given models on it.
+    """Realise run ``run`` (or load the replayed log) and run the given models on it: each
+    model's :class:`~insim.experiments.results.RunResult`, with the smoothed pass when
+    ``spec.smoother``; ``full`` keeps the figure series (see
+    :class:`~insim.experiments.results.RunSeries`), run :data:`TRACK_RUN` the flown track.
 
-    The scenario keeps its truth at the records of ``spec.rate_hz`` and every model records
-    there; with a camera (``spec.camera``) also at the IMU samples bracketing each exposure's
-    recorded time, as epoch records (full covariance), so that the exterior orientation and
-    its covariance come from the filter's (and the smoother's) own records
-    (:func:`camera_run`); the pass is scored at the study's records as without a camera.
-    Returns each model's :class:`~insim.experiments.results.RunResult` (with the smoothed
-    pass when ``spec.smoother``); ``full`` keeps the figure series (see
-    :class:`~insim.experiments.results.RunSeries`), and run :data:`TRACK_RUN` the flown track.
+    The truth and every model's records are at ``spec.rate_hz``; with a camera also at the
+    IMU samples bracketing each exposure's recorded time, as epoch records (full covariance),
+    so that the exterior orientation and its covariance come from the filter's (and the
+    smoother's) own records (:func:`camera_run`); the pass is scored at the study's records.
     """
     if spec.replay is not None:
         from ..simulation.replay import replay_scenario
