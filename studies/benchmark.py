@@ -55,6 +55,11 @@ def _row(step: str, times: tuple, n: int) -> float:
     return med
 
 
+
+def _smooth_next(stores: list) -> None:
+    """The backward pass on the next of ``stores`` (a fresh store for every timed call)."""
+    smoother.smooth(stores.pop())
+
 def main(duration_s: float = 3600.0, rate_hz: float = 250.0, repeats: int = 5) -> None:
     """The simulator's, filters' and smoother's rows of the table."""
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
@@ -91,8 +96,9 @@ def main(duration_s: float = 3600.0, rate_hz: float = 250.0, repeats: int = 5) -
         keep = _row(f"filter {name} keeping the smoother's store",
                     _median(partial(run, cov_every=every, smoother=True), repeats), n)
         stores = [run(cov_every=every, smoother=True) for _ in range(repeats + 1)]   # one per call
-        back = _row(f"smoother {name} backward pass ({stores[0].nodes.nbytes / 1e6:.0f} MB store)",
-                    _median(lambda s=stores: smoother.smooth(s.pop()), repeats), n)
+        size_mb = stores[0].nodes.nbytes / 1e6
+        back = _row(f"smoother {name} backward pass ({size_mb:.0f} MB store)",
+                    _median(partial(_smooth_next, stores), repeats), n)
         print(f"| smoother {name}: extra cost, (store + backward) / forward - 1 | "
               f"{100 * ((keep + back) / plain - 1):.0f} % | | | |")
         _row(f"filter {name} ({model.n_states} states, P every sample)",

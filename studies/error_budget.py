@@ -163,7 +163,7 @@ def budget_figure(res: dict, stat: str):
             by = {r.source: r for r in t[(t.model == name) & (t.quantity == qn)].itertuples()}
             for k, col in enumerate(("cov_mse", "mc_mse")):   # one bar of the sources stacked
                 v = np.array([getattr(by[s], col) for s in sources]) * f2
-                ax.bar([k] * len(v), v, 0.7, bottom=np.cumsum(v) - v, color=colors,
+                ax.bar([k] * len(v), v, 0.7, bottom=np.r_[0.0, np.cumsum(v)[:-1]], color=colors,
                        hatch="//" if k else None, edgecolor="white", lw=0.3)
             a = by[budget.ALL]
             ax.errorbar(1, a.mc_mse * f2, yerr=[[(a.mc_mse - a.mc_lo) * f2], [(a.mc_hi - a.mc_mse) * f2]],

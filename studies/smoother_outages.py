@@ -94,8 +94,9 @@ def main(argv=None):
     lengths = _lengths(given[-1]) if given else LENGTHS_S
     with cli.one_line_errors():  # a bad key, or lengths the flight cannot hold: one line
         base = cli.compose_spec([a for a in argv if not a.startswith("hydra.")])
+        spans = phases(base)
         try:
-            placed = place_outages(phases(base), lengths, base.skip_s)
+            placed = place_outages(spans, lengths, base.skip_s)
         except ValueError as e:
             cli.error(f"`lengths`: {e}")
     windows = ",".join(f"[{p['start_s']:.1f},{p['end_s']:.1f}]" for p in placed)

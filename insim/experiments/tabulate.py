@@ -241,7 +241,8 @@ def study_result(spec: StudySpec, results: dict[tuple[str, int], RunResult],
                          results, out_dir, photos)
     if out_dir is not None:
         for name, df in result.tables().items():
-            (write_photos if name == "photos" else write_csv)(df, Path(out_dir) / f"{name}.csv")
+            write = write_photos if name == "photos" else write_csv
+            write(df, Path(out_dir) / f"{name}.csv")
     return result
 
 
@@ -300,6 +301,7 @@ def write_eo(s: RunSeries, stem: Path) -> list[Path]:
         return []
     from ..analysis.georef.scoring import PHOTO_COLUMNS
 
+    stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     sd = np.asarray(s.photos, float)[:, [PHOTO_COLUMNS.index(c) for c in (
         "sd_e_m", "sd_n_m", "sd_h_m", "sd_omega_deg", "sd_phi_deg", "sd_kappa_deg")]]
@@ -328,12 +330,14 @@ def _write_solution(spec: StudySpec, s: RunSeries, stem: Path) -> list[Path]:
         keep &= s.rec_epoch.astype(bool)
     sensors = {q: (s.sensor_estimate[q][keep], s.sensor_sd[q][keep]) for q in QUANTITIES
                if q in s.sensor_estimate}
-    time, lla, vel, rph = s.rec_t_s[keep] + float(s.t0_s), s.sol_lla[keep], s.sol_vel_n[keep], s.sol_rph[keep]
+    time = s.rec_t_s[keep] + float(s.t0_s)
+    lla, vel, rph = s.sol_lla[keep], s.sol_vel_n[keep], s.sol_rph[keep]
     written = list(write_solution(stem, time, lla, vel, rph, s.sigma[keep][:, :3], s.sigma[keep][:, 3:6],
                                   s.rph_sigma[keep], sensors))
     if spec.solutions_format == "sbet" and keep.any():
         from ..formats.sbet import write_sbet
 
-        written.append(stem.with_suffix(".out"))
-        write_sbet(written[-1], time, lla, vel, rph)
+        sbet = stem.with_suffix(".out")
+        write_sbet(sbet, time, lla, vel, rph)
+        written.append(sbet)
     return written

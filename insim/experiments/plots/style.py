@@ -317,7 +317,8 @@ def envelope(ax, t, center, sd, color, scale: float = 1.0, label: bool = False,
     t = np.asarray(t, float)
     c = np.broadcast_to(np.asarray(center, float) * scale, t.shape)
     s = np.asarray(sd, float) * scale
-    for k, alpha, name in ((3, 0.12, "+-3 sigma"), (1, 0.25, "+-1 sigma"))[0 if three else 1:]:
+    bands = ((3, 0.12, "+-3 sigma"), (1, 0.25, "+-1 sigma")) if three else ((1, 0.25, "+-1 sigma"),)
+    for k, alpha, name in bands:
         fill_band(ax, *thin_band(t, c - k * s, c + k * s, bins), color=color, alpha=alpha,
                   label=name if label else None)
 
