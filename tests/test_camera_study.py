@@ -147,7 +147,10 @@ def test_the_camera_presets_are_the_library_cameras():
     ({"camera.lever_arm_m": [0, "a", 0]}, r"^`camera.lever_arm_m`"),
     ({"camera.boresight_deg": [0, 90, 0]}, r"^`camera.boresight_deg`: must be roll, pitch, yaw with"),
     ({"camera.forward_overlap_pct": 99}, r"^`camera.forward_overlap_pct`: must lie in \[0, 95\] %, got 99"),
-    ({"camera.interval_s": 0}, r"^`camera.interval_s`: must lie in \(0, 3600\] s, got 0"),
+    ({"camera.interval_s": 0}, r"^`camera.interval_s`: must lie in \[0.1, 3600\] s, got 0"),
+    ({"camera.interval_s": 0.0001}, r"^`camera.interval_s`: must lie in \[0.1, 3600\] s, got 0.0001"),
+    ({"camera": "large_format", "camera.width_px": 1, "camera.height_px": 1},
+     r"^`camera`: the camera would expose every 0.00023 s on strip 0 .* faster than one image per 0.1 s"),
     ({"camera.terrain_height_m": 20000}, r"^`camera.terrain_height_m`: must lie in \[-1000, 9000\] m"),
     ({"camera": "large_format", "camera.terrain_height_m": 1500},
      r"^`camera.terrain_height_m`: strip 0 at .* flies -50\d.\d m above the terrain: the terrain must lie"),
@@ -169,7 +172,7 @@ def test_the_camera_presets_are_the_library_cameras():
      r"^`camera`: gives no exposure in the scored window \(a forward overlap of 60 %, after "
      r"metrics.skip_s = 350 s"),
     ({"camera": "large_format", "camera.interval_s": 4000},
-     r"^`camera.interval_s`: must lie in \(0, 3600\] s"),
+     r"^`camera.interval_s`: must lie in \[0.1, 3600\] s"),
     ({"solutions.format": "kml"}, r"^`solutions.format`: must be text or sbet, got 'kml'$"),
     ({"camera": "pinhole"}, r"^`camera`: no option 'pinhole'; one of none, large_format, medium_format$"),
 ])

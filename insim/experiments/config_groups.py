@@ -498,7 +498,7 @@ def camera_spec(c):
     (:func:`insim.experiments.config.validate`)."""
     from ..analysis.georef.scoring import GeorefSpec
     from ..simulation import camera as cam
-    from ..simulation.exposures import InstallationSpec, TriggerSpec
+    from ..simulation.exposures import MIN_INTERVAL_S, InstallationSpec, TriggerSpec
 
     check(c.kind in CAMERA_KINDS, "camera.kind", f"must be {' or '.join(CAMERA_KINDS)}, got {c.kind!r}")
     given = {k: c[k] for k in CAMERA_OPTICS if c[k] is not None}
@@ -535,7 +535,7 @@ def camera_spec(c):
                            {"lever_arm_b": "camera.lever_arm_m", "boresight_rad": "camera.boresight_deg"})
     bounded("camera.forward_overlap_pct", c.forward_overlap_pct, 0.0, 95.0, "%")
     if c.interval_s is not None:
-        bounded("camera.interval_s", c.interval_s, 0.0, 3600.0, "s", lo_open=True)
+        bounded("camera.interval_s", c.interval_s, MIN_INTERVAL_S, 3600.0, "s")
     bounded("camera.terrain_height_m", c.terrain_height_m, -1000.0, 9000.0, "m")
     trigger = library_object("camera", lambda: TriggerSpec(
         c.forward_overlap_pct / 100.0, None if c.interval_s is None else float(c.interval_s),

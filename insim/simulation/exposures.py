@@ -38,6 +38,10 @@ from .phases import strip_spans
 
 SAMPLE_HZ = 10.0
 """Rate (Hz) at which a strip's truth is sampled for its along-track distance."""
+MIN_INTERVAL_S = 0.1
+"""Shortest time between two exposures, s: far below the cycle time of an aerial mapping
+camera (of the order of a second), it keeps a mistyped camera (a footprint of centimetres,
+an interval of microseconds) from asking for millions of images."""
 
 
 def _finite(name: str, value, lo=None, hi=None, lo_open=False) -> float:
@@ -57,9 +61,10 @@ class TriggerSpec:
     """When the camera fires.
 
     ``forward_overlap`` in [0, 0.95]: the along-track overlap of consecutive images (the
-    base is ``(1 - overlap)`` times the along-track footprint); ``interval_s`` (s, > 0) or
-    None: fire every ``interval_s`` along the strips instead; ``terrain_height_m`` the
-    ellipsoidal height of the flat terrain, m, within [-1000, 9000].
+    base is ``(1 - overlap)`` times the along-track footprint); ``interval_s`` (s, at least
+    :data:`MIN_INTERVAL_S`) or None: fire every ``interval_s`` along the strips instead;
+    ``terrain_height_m`` the ellipsoidal height of the flat terrain, m, within [-1000, 9000].
+    Either way the exposures are at least :data:`MIN_INTERVAL_S` apart.
     """
 
     forward_overlap: float = 0.6
@@ -69,7 +74,7 @@ class TriggerSpec:
     def __post_init__(self):
         _finite("forward_overlap", self.forward_overlap, 0.0, 0.95)
         if self.interval_s is not None:
-            _finite("interval_s", self.interval_s, 0.0, 3600.0, lo_open=True)
+            _finite("interval_s", self.interval_s, MIN_INTERVAL_S, 3600.0)
         _finite("terrain_height_m", self.terrain_height_m, -1000.0, 9000.0)
 
 
@@ -163,7 +168,13 @@ def trigger_times(trajectory, camera: CameraSpec, mount: CameraMount, trigger: T
             base = (1.0 - trigger.forward_overlap) * along_track_footprint_m(camera, mount, height)
             speed = np.hypot(m.vel_n[:, 0], m.vel_n[:, 1])
             s = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(ts))])
-            t = np.interp(base * np.arange(int(np.floor(s[-1] / base + 1e-9)) + 1), s, ts)
+            n = int(np.floor(s[-1] / base + 1e-9)) + 1
+            if n > 1 and (b - a) / (n - 1) < MIN_INTERVAL_S:
+                raise ValueError(f"the camera would expose every {(b - a) / (n - 1):.2g} s on strip {i} (a "
+                                 f"base of {base:.3g} m at {s[-1] / (b - a):.3g} m/s), faster than one image "
+                                 f"per {MIN_INTERVAL_S:g} s: check its footprint (focal length, pixel "
+                                 "pitch, image size) and its forward overlap")
+            t = np.interp(base * np.arange(n), s, ts)
         times.append(t)
         strips.append(np.full(len(t), i))
     if not times:
