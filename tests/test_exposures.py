@@ -88,6 +88,7 @@ def test_camera_stream_leaves_the_run_streams_alone():
 
 @pytest.mark.parametrize("kw, name", [({"forward_overlap": 0.99}, "forward_overlap"),
                                       ({"interval_s": 0.0}, "interval_s"),
+                                      ({"interval_s": 0.5 * ex.MIN_INTERVAL_S}, "interval_s"),
                                       ({"terrain_height_m": np.nan}, "terrain_height_m")])
 def test_trigger_spec_refuses_bad_values(kw, name):
     with pytest.raises(ValueError, match=f"`{name}`"):
