@@ -249,6 +249,7 @@ def test_ideal_imu_gives_zero_noise():
 
 
 # --- the preset file -------------------------------------------------------------------------
+@pytest.mark.e2e
 def test_written_yaml_loads_as_an_imu_preset(fits, tmp_path):
     """The written imu_fit.yaml is an imu preset of insim: composed as imu=imu_fit from a
     --config-dir and validated by the configuration code, it gives the fitted noise (with the

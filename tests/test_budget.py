@@ -164,6 +164,7 @@ def test_covariance_budget_lies_inside_the_monte_carlo_intervals(agreement_case)
     assert df.inside.all(), df.loc[~df.inside, ["source", "stat", "quantity", "discrepancy"]]
 
 
+@pytest.mark.e2e
 def test_agreement_detects_a_wrong_budget(agreement_case):
     """The same comparison with a budget wrong by a factor 2 (or 1/2) in one source fails
     for that source: the test above can fail."""

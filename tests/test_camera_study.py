@@ -41,6 +41,7 @@ def camera_run(tmp_path_factory):
     return out, r
 
 
+@pytest.mark.e2e
 def test_the_camera_columns_photos_and_eo_files(camera_run):
     out, r = camera_run
     runs = pd.read_csv(out / "runs.csv")
@@ -83,6 +84,7 @@ def test_the_camera_columns_photos_and_eo_files(camera_run):
     assert "ground error, mono-plotting RMSE_r" in r.stdout and "camera: " in r.stdout
 
 
+@pytest.mark.e2e
 def test_sbet_solutions_read_back_as_the_csv(camera_run):
     out, _ = camera_run
     for stem in ("m12_forward_00000", "m6_smoothed_00000"):
@@ -199,6 +201,7 @@ def test_a_replay_refuses_a_camera(tmp_path):
         cli.compose_spec(["experiment=replay", f"data.scenario={log}", "camera=large_format"])
 
 
+@pytest.mark.e2e
 def test_a_bad_camera_value_exits_2_with_one_line_and_writes_nothing(tmp_path):
     out = tmp_path / "out"
     r = insim_command(*TINY, "camera=large_format", "camera.jitter_sd_s=nan", f"hydra.run.dir={out}")

@@ -89,6 +89,7 @@ def test_the_inverse_latency_keeps_the_defaults_jitter():
     assert b.loc["timing", "largest"] == pytest.approx(np.sqrt(17.0 / 8.0) * 0.001, rel=1e-9)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("arg, message", [
     ("heights=abc", "`heights`: must be comma-separated heights in m"),
     ("heights=10", "`heights`: must be heights above the terrain within [50, 10000] m"),
@@ -104,6 +105,7 @@ def test_bad_study_arguments_exit_2_with_one_line(arg, message):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.e2e
 def test_a_tiny_study_answers_in_one_command(tmp_path):
     out = tmp_path / "geo"
     r = subprocess.run([sys.executable, str(ROOT / "studies" / "georeferencing.py"), "heights=700",
@@ -127,6 +129,7 @@ def test_a_tiny_study_answers_in_one_command(tmp_path):
     assert (paper["pred_r_cm"] > 0).all() and list(paper["heading_sd_deg"]) == [0.008, 0.010]
 
 
+@pytest.mark.e2e
 def test_a_fixed_boresight_error_is_refused_in_one_line(tmp_path):
     """The inverse question scales the drawn boresight residual's sd: a fixed boresight error
     (``camera.boresight_error_deg``) has none, so the study refuses it before any run."""
