@@ -99,7 +99,7 @@ def test_file_trajectory(tmp_path):
         (["backend=mpi"], r"^`backend`: must be one of loky, threading, dask"),
         (["n_jobs=0"], r"^`n_jobs`"),
         (["figure_runs=-1"], r"^`figure_runs`: must be non-negative, got -1$"),
-        (["+colour=red"], r"^`colour`: Key 'colour' not in 'Config'"),
+        (["+colour=red"], r"^`colour`: is not a key of insim$"),
         (["seeds=abc"], r"^`seeds`: Value 'abc' of type 'str' could not be converted to Integer"),
         # trajectory (ranges: insim.simulation.survey.SurveyParams)
         (["trajectory.speed_mps=400"], r"^`trajectory.speed_mps`: must lie in \[50, 300\] m/s, got 400.0$"),
@@ -137,14 +137,14 @@ def test_file_trajectory(tmp_path):
          r"^`imu.gyro.bias_deg_per_h`: must be at most 36000 deg/h, got 100000.0$"),
         (["imu.accel.bias_micro_g=2e6"],
          r"^`imu.accel.bias_micro_g`: must be at most 1e\+06 micro-g, got 2000000.0$"),
-        (["+imu.gyro.drift=1"], r"^`imu.gyro.drift`: Key 'drift' not in 'GyroConf'"),
+        (["+imu.gyro.drift=1"], r"^`imu.gyro.drift`: is not a key of insim$"),
         (["imu.gyro.bias_deg_per_h=abc"], r"^`imu.gyro.bias_deg_per_h`: Value 'abc' of type 'str'"),
         # tuning (ranges: SensorSpec; the key named is the tuning key)
         (["tuning.gyro.scale_ppm=-5"], r"^`tuning.gyro.scale_ppm`: must be finite and non-negative, got -5$"),
         (["tuning.accel.gm_tau_s=0"], r"^`tuning.accel.gm_tau_s`: must be finite and positive, got 0$"),
         (["tuning.gyro.arw_deg_per_sqrt_h=nan"], r"^`tuning.gyro.arw_deg_per_sqrt_h`: must be finite"),
         (["tuning.gyro.scale_ppm=abc"], r"^`tuning.gyro.scale_ppm`: must be a number, got 'abc'$"),
-        (["+tuning.gyro.nonsense=1"], r"^`tuning.gyro.nonsense`: Key 'nonsense' not in 'GyroTuningConf'"),
+        (["+tuning.gyro.nonsense=1"], r"^`tuning.gyro.nonsense`: is not a key of insim$"),
         # gnss (ranges: insim.simulation.gnss.GnssSpec)
         (["gnss.rate_hz=30"], r"^`gnss.rate_hz`: must be 0 \(no GNSS\) or within \[0.1, 20\] Hz, got 30.0$"),
         (["gnss.sd_n_m=0"], r"^`gnss.sd_n_m`: must be finite and positive, got 0.0$"),
@@ -202,6 +202,25 @@ def test_bad_values_name_their_key(overrides, message):
     with pytest.raises(config.ConfigError, match=message) as e:
         cli.compose_spec(overrides)
     assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("plus", ["", "+"])
+@pytest.mark.parametrize("key, message", [
+    ("seedz", r"^`seedz`: is not a key of insim \(did you mean `seeds`\?\)$"),
+    ("gnss.rat_hz", r"^`gnss.rat_hz`: is not a key of insim \(did you mean `gnss.rate_hz`\?\)$"),
+    ("imu.gyro.bias_deg_per_hh", r"^`imu.gyro.bias_deg_per_hh`: is not a key of insim "
+                                 r"\(did you mean `imu.gyro.bias_deg_per_h`\?\)$"),
+    ("zzzzzzzz", r"^`zzzzzzzz`: is not a key of insim$"),
+])
+def test_an_unknown_key_suggests_the_nearest_of_its_level(plus, key, message):
+    """On the command line (with and without ``+``) and from Python the same line: the key of
+    the same level at most two edits away suggested, none when there is none."""
+    import insim
+
+    with pytest.raises(config.ConfigError, match=message):
+        cli.compose_spec([f"{plus}{key}=1"])
+    with pytest.raises(config.ConfigError, match=message):
+        insim.study(keys={key: 1})
 
 
 @pytest.mark.parametrize("plus", ["", "+"])

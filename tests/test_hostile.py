@@ -318,12 +318,17 @@ def test_a_closed_output_pipe_ends_quietly(tmp_path):
 
 
 @pytest.mark.e2e
-def test_an_unreachable_dask_scheduler_is_one_line_and_quick(tmp_path):
+@pytest.mark.parametrize("sweep", [False, True])
+def test_an_unreachable_dask_scheduler_is_one_line_quick_and_writes_nothing(tmp_path, sweep):
+    """The scheduler is asked before Hydra makes the run (or sweep) directory."""
     t0 = time.time()
-    r = insim(*TINY, "seeds=2", "backend=dask", "dask_address=tcp://127.0.0.1:9", f"hydra.run.dir={tmp_path}")
+    out = tmp_path / "out"
+    where = ["seeds=2,3", f"hydra.sweep.dir={out}"] if sweep else ["seeds=2", f"hydra.run.dir={out}"]
+    r = insim(*["-m"] * sweep, *TINY, *where, "backend=dask", "dask_address=tcp://127.0.0.1:9")
     line = _one_line(r)
     assert line.startswith("insim: error: `dask_address`: no dask scheduler answers at tcp://127.0.0.1:9")
     assert time.time() - t0 < 60
+    assert not out.exists()
 
 
 # --- the studies' own arguments -----------------------------------------------------------------

@@ -234,18 +234,23 @@ def _check_option(group: str, option: str) -> None:
 def _composition_error(e: BaseException, overrides: list[str]) -> str:
     """One line for an error of Hydra's composition, naming the key and, when Hydra says
     which config file it was reading, that file."""
-    from .config import describe
+    from .config import describe, unknown_key
 
     text = str(e)
     missing = re.search(r"Could not find 'hydra/launcher/(\w+)'", text)
     if missing and missing[1] in LAUNCHERS:
         return f"`hydra/launcher`: the {missing[1]} launcher is not installed; pip install 'insim[cluster]'"
-    unknown = re.search(r"Key '([^']+)' not in '\w+'", text)
-    full_key = re.search(r"full_key: (\S+)", text)
+    chain = []  # an override of an unknown key: the key is named by the cause
+    cause: BaseException | None = e
+    while cause is not None:
+        chain.append(str(cause))
+        cause = cause.__cause__
+    unknown = re.search(r"Key '([^']+)' not in '\w+'", "\n".join(chain))
+    full_key = re.search(r"full_key: (\S+)", "\n".join(chain))
     message = describe(e)
     if unknown:
         key = full_key[1] if full_key else unknown[1]
-        message = f"`{key}`: is not a key of insim{_suggestion(key)}"
+        message = unknown_key(key)
     where = re.search(r"In '([^']+)'", text)
     if where:
         path = _config_file(where[1], overrides)
@@ -286,25 +291,6 @@ def _searchpath(overrides: list[str]) -> list[Path]:
             dirs += [Path(v.strip().removeprefix("file://")) for v in value.strip("[]").split(",")
                      if v.strip()]
     return dirs
-
-
-def _suggestion(key: str) -> str:
-    """`` (did you mean `x`?)`` for the top-level key of insim nearest to ``key`` (at most
-    two edits away; ties go to the name of the same length), else nothing."""
-    from .config import Config
-
-    word = key.split(".")[0]
-
-    def edits(a: str, b: str) -> int:
-        row = list(range(len(b) + 1))
-        for i, ca in enumerate(a, 1):
-            prev, row[0] = row[0], i
-            for j, cb in enumerate(b, 1):
-                prev, row[j] = row[j], min(row[j] + 1, row[j - 1] + 1, prev + (ca != cb))
-        return row[-1]
-
-    best = min(Config.__dataclass_fields__, key=lambda n: (edits(word, n), abs(len(n) - len(word))))
-    return f" (did you mean `{best}`?)" if edits(word, best) <= 2 else ""
 
 
 # --- Hydra's own settings ----------------------------------------------------------------------
@@ -557,22 +543,36 @@ def _prevalidated(argv: list[str]):
             if not args.multirun:
                 cfg = _compose(overrides)  # a sweep without -m: Hydra's own one line
                 if str(cfg.hydra.mode) != "RunMode.MULTIRUN" and str(cfg.hydra.mode) != "MULTIRUN":
-                    return spec_of(cfg), _run_dir(cfg)
+                    spec = spec_of(cfg)
+                    _schedulers_answer([spec])
+                    return spec, _run_dir(cfg)
             master = _compose(fixed, multirun=True)
             check_hydra(master)
             hydra_part = [s for s, o in zip(overrides, parsed, strict=True) if o.is_hydra_override()]
             task_part = [s for s, o in zip(overrides, parsed, strict=True) if not o.is_hydra_override()]
             jobs, swept = sweep_jobs(master, task_part)
+            specs = []
             for i, job in enumerate(jobs):
                 try:
-                    spec_of(_compose(hydra_part + list(job)))
+                    specs.append(spec_of(_compose(hydra_part + list(job))))
                 except config.ConfigError as e:
                     varied = [o for o in job if o.partition("=")[0].lstrip("+~") in swept]
                     raise config.ConfigError(f"sweep job {i + 1} of {len(jobs)} ({' '.join(varied)}): {e}"
                                              ) from None
+            _schedulers_answer(specs)
             return None, None
     except config.ConfigError as e:
         error(str(e))
+
+
+def _schedulers_answer(specs) -> None:
+    """Ask every dask scheduler the studies name (``dask_address``) before Hydra makes a run
+    directory (:func:`insim.experiments.montecarlo.connect`: a StudyError when one does not
+    answer)."""
+    from .montecarlo import connect
+
+    for address in dict.fromkeys(s.dask_address for s in specs if s.backend == "dask" and s.dask_address):
+        connect(address).close()
 
 
 def _run_dir(cfg) -> Path | None:

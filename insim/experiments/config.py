@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from omegaconf import MISSING, DictConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
+from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 from ..simulation.file_trajectory import resolve_path
 from ..simulation.scenario import ScenarioSpec
@@ -140,6 +140,8 @@ def typed(cfg: Any) -> DictConfig:
         if isinstance(cfg, DictConfig):
             cfg = OmegaConf.to_container(cfg, resolve=False)
         merged = OmegaConf.merge(_schema(), {k: v for k, v in cfg.items() if k != "hydra"})
+    except ConfigKeyError as e:
+        raise ConfigError(unknown_key(str(e.full_key))) from None
     except OmegaConfBaseException as e:
         message = describe(e)
         raise ConfigError(message if message.startswith("`") else f"`config`: {message}") from None
@@ -151,6 +153,27 @@ def typed(cfg: Any) -> DictConfig:
             message = f"`{_failing_interpolation(merged) or 'config'}`: {message}"
         raise ConfigError(message) from None
     return typing.cast(DictConfig, merged)
+
+
+def unknown_key(key: str) -> str:
+    """"`key`: is not a key of insim", with the key of the same level nearest to it suggested
+    when one is at most two edits away (ties go to the name of the same length)."""
+    parent, _, word = key.rpartition(".")
+    node = OmegaConf.select(_schema(), parent) if parent else _schema()
+    names = [str(n) for n in node.keys()] if isinstance(node, DictConfig) else []
+
+    def edits(a: str, b: str) -> int:
+        row = list(range(len(b) + 1))
+        for i, ca in enumerate(a, 1):
+            prev, row[0] = row[0], i
+            for j, cb in enumerate(b, 1):
+                prev, row[j] = row[j], min(row[j] + 1, row[j - 1] + 1, prev + (ca != cb))
+        return row[-1]
+
+    best = min(names, key=lambda n: (edits(word, n), abs(len(n) - len(word))), default=None)
+    near = best is not None and edits(word, best) <= 2
+    return f"`{key}`: is not a key of insim" + (f" (did you mean `{parent + '.' if parent else ''}{best}`?)"
+                                                 if near else "")
 
 
 def _failing_interpolation(node: Any, prefix: str = "") -> str | None:

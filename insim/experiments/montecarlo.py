@@ -33,6 +33,20 @@ DASK_TIMEOUT_S = 5.0
 """How long a study waits for the dask scheduler at ``dask_address`` to answer, s."""
 
 
+def connect(address: str):
+    """A dask client of the scheduler at ``address``; a :class:`StudyError` naming
+    ``dask_address`` when none answers within :data:`DASK_TIMEOUT_S` (the command asks before
+    Hydra makes the run directory, so nothing is written)."""
+    from dask.distributed import Client
+
+    try:
+        return Client(address, timeout=DASK_TIMEOUT_S)
+    except (OSError, TimeoutError) as e:
+        raise StudyError(f"`dask_address`: no dask scheduler answers at {address} within "
+                         f"{DASK_TIMEOUT_S:g} s ({type(e).__name__}: {' '.join(str(e).split())[:160]})"
+                         ) from None
+
+
 @contextlib.contextmanager
 def _backend(spec: StudySpec):
     import joblib
@@ -46,12 +60,7 @@ def _backend(spec: StudySpec):
 
     logging.getLogger("distributed").setLevel(logging.WARNING)  # not its INFO lines on the console
     if spec.dask_address:
-        try:
-            client = Client(spec.dask_address, timeout=DASK_TIMEOUT_S)
-        except (OSError, TimeoutError) as e:
-            raise StudyError(f"`dask_address`: no dask scheduler answers at {spec.dask_address} "
-                               f"within {DASK_TIMEOUT_S:g} s ({type(e).__name__}: "
-                               f"{' '.join(str(e).split())[:160]})") from None
+        client = connect(spec.dask_address)
         cluster = None
     else:
         n = os.cpu_count() if spec.n_jobs == -1 else spec.n_jobs
