@@ -28,6 +28,7 @@ from functools import partial
 import numpy as np
 
 from insim.base import rotations, sensors
+from insim.experiments import cli
 from insim.navigation import ekf, error_state, smoother, strapdown
 from insim.simulation import gnss, imu, scenario
 from insim.simulation.survey import SurveyStrips
@@ -129,30 +130,7 @@ KEYS = {"duration_s": (float, 60.0, 48 * 3600.0, 3600.0), "rate_hz": (float, 50.
 compiles or warms, is not timed, so at least 2)."""
 
 
-def options(argv: list[str]) -> dict:
-    """``key=value`` arguments of :data:`KEYS`; a bad one is a one-line error (exit 2)."""
-    out = {k: v[3] for k, v in KEYS.items()}
-    for a in argv:
-        key, sep, value = a.partition("=")
-        if not sep or key not in KEYS:
-            _fail(f"`{a}`: expected key=value with a key of {', '.join(KEYS)}")
-        kind, lo, hi, _ = KEYS[key]
-        try:
-            v = kind(value)
-        except ValueError:
-            _fail(f"`{key}`: must be {'an integer' if kind is int else 'a number'}, got {value!r}")
-        if not lo <= v <= hi:
-            _fail(f"`{key}`: must lie in [{lo:g}, {hi:g}], got {value}")
-        out[key] = v
-    return out
-
-
-def _fail(message: str):
-    print(f"benchmark: error: {message}", file=sys.stderr)
-    sys.exit(2)
-
-
 if __name__ == "__main__":
-    kw = options(sys.argv[1:])
+    kw = cli.numeric_options("benchmark", KEYS, sys.argv[1:])
     main(kw["duration_s"], kw["rate_hz"], kw["repeats"])
     reader(kw["repeats"])

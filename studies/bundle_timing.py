@@ -33,6 +33,7 @@ import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
 from insim.analysis.bundle import adjust, local, modes  # noqa: E402
+from insim.experiments import cli  # noqa: E402
 from insim.simulation import block as bl  # noqa: E402
 from insim.simulation import camera as cam  # noqa: E402
 from insim.simulation import exposures as ex  # noqa: E402
@@ -127,6 +128,10 @@ def main(repeats: int = 3, full: int = 0) -> None:
         raise SystemExit(1)
 
 
+KEYS = {"repeats": (int, 1, 1000, 3), "full": (int, 0, 1, 0)}
+"""The timing's keys: type, smallest, largest, default."""
+
+
 if __name__ == "__main__":
-    kw = dict(a.split("=", 1) for a in sys.argv[1:])
-    main(int(kw.get("repeats", 3)), int(kw.get("full", 0)))
+    kw = cli.numeric_options("bundle_timing", KEYS, sys.argv[1:])
+    main(kw["repeats"], kw["full"])

@@ -29,9 +29,10 @@ The answers (``georeferencing.md``, and each table as CSV):
   (:mod:`insim.analysis.georef.scoring`: a Monte Carlo ablation with common random numbers
   at the exterior orientation).
 * ``inverse.csv``: the largest boresight residual and trigger latency that still meet a
-  class (7.5-30 cm, and ``target_cm=``, default 15 cm; ``target_model=``, default m12, and
-  ``target_pass=``, default smoothed), from the budget's scaling; the ``target_cm``
-  answers flown to check (points ``check_boresight_<X>cm``, ``check_latency_<X>cm``).
+  class (7.5-30 cm, and ``target_cm=``, default 15 cm; ``target_model=``, default m12, or
+  the last model when m12 is not run, and ``target_pass=``, default smoothed), from the
+  budget's scaling; the ``target_cm`` answers flown to check (points
+  ``check_boresight_<X>cm``, ``check_latency_<X>cm``).
 * ``paper_pos.csv``: the ground errors the paper's POS class predicts (roll and pitch
   0.005 deg, heading 0.008 and 0.010 deg, position 5 cm) on the same flight and camera.
 * ``figures/ground_height``, ``figures/ground_sources``: the errors against flying height,
@@ -345,7 +346,7 @@ def markdown(default: pd.DataFrame, heights: pd.DataFrame, asprs: pd.DataFrame, 
 
 
 def run(base, out_dir: Path, command: list[str], heights=DEFAULT_HEIGHTS, target_cm: float = 15.0,
-        target_model: str = "m12", target_pass: str = "smoothed", say=print) -> dict:
+        target_model: str | None = None, target_pass: str = "smoothed", say=print) -> dict:
     """Every point, table, figure and the report into ``out_dir``; returns the tables."""
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
@@ -354,14 +355,16 @@ def run(base, out_dir: Path, command: list[str], heights=DEFAULT_HEIGHTS, target
         raise ValueError("`camera.boresight_error_deg`: the study scales the drawn boresight "
                          "residual (camera.boresight_sd_deg); a fixed boresight error has no sd to "
                          "scale: leave it out")
+    if target_model is None:  # m12, else the last model run
+        target_model = "m12" if "m12" in base.models else list(base.models)[-1]
+    elif target_model not in base.models:
+        raise ValueError(f"`target_model`: {target_model!r} is not among `models` ({', '.join(base.models)})")
     done = {label: run_point(base, label, keys, out_dir, command, say)
             for label, keys in points(base, heights).items()}
     default = default_table(done["default"]["runs"])
     heights_t = height_table(done, heights)
     asprs = asprs_table(heights_t)
     budget = budget_table(done["default"]["runs"])
-    if target_model not in base.models:
-        target_model = list(base.models)[-1]
     inverse, check_keys = inverse_table(done, target_cm, target_model, target_pass)
     inverse.attrs["target_cm"] = target_cm
     checks = {}
@@ -441,6 +444,10 @@ def main(argv=None):
     options, argv = cli.study_options("georeferencing", parse, list(sys.argv[1:] if argv is None else argv))
     overrides = [a for a in argv if not a.startswith(("hydra.", "-"))]
     full = options.pop("full", False)
+    spec = cli.prevalidate(argv) if "target_model" in options else None  # before Hydra makes the
+    if spec is not None and options["target_model"] not in spec.models:       # run directory
+        cli.error(f"`target_model`: {options['target_model']!r} is not among `models` "
+                  f"({', '.join(spec.models)})")
 
     def task(spec, cfg, out_dir: Path) -> None:
         try:

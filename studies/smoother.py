@@ -204,7 +204,12 @@ def task(spec, cfg, out_dir: Path) -> None:
 
 
 def main(argv=None):
-    cli.launch_study(task, sys.argv[1:] if argv is None else argv, "smoother", defaults={"smoother": "true"})
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a.lstrip("+").partition("=")[0] == "smoother" and a.partition("=")[2].lower() == "false"
+           for a in argv):
+        cli.error("`smoother`: the study compares the smoothed pass with the forward one; "
+                  "leave smoother out (it is true here)")
+    cli.launch_study(task, argv, "smoother", defaults={"smoother": "true"})
 
 
 if __name__ == "__main__":

@@ -43,9 +43,9 @@ def test_the_command_and_the_python_call_give_byte_identical_tables(tmp_path):
     s = memory.series("m12", 0)
     assert isinstance(s, insim.RunSeries) and s.full and s.track is not None
     assert not memory.series("m12", 1).full
-    with pytest.raises(KeyError, match="no result for model 'm15'"):
+    with pytest.raises(ValueError, match="no result for model 'm15'"):
         memory.series("m15", 0)
-    with pytest.raises(KeyError, match="`pass_` must be one of forward"):
+    with pytest.raises(ValueError, match="`pass_` must be one of forward"):
         memory.series("m12", 0, "smoothed")
 
 

@@ -318,6 +318,24 @@ def test_a_closed_output_pipe_ends_quietly(tmp_path):
 
 
 @pytest.mark.e2e
+def test_a_sweep_is_refused_before_hydra_touches_another_studys_directory(tmp_path):
+    """Every job's directory is checked before Hydra writes the sweep: a job landing on the
+    results of another configuration stops the command (the job named), and that study's
+    record is left as it was; a sweep directory that is a file is one line too."""
+    sweep = tmp_path / "sw"
+    assert insim(*TINY, f"hydra.run.dir={sweep / '0'}").returncode == 0
+    record = {p.name: p.read_bytes() for p in (sweep / "0" / ".hydra").iterdir()}
+    line = _one_line(insim("-m", *TINY, "seed=3,4", f"hydra.sweep.dir={sweep}"))
+    assert line.startswith("insim: error: sweep job 1 of 2 (seed=3): `hydra.run.dir`: ")
+    assert "holds results of another configuration" in line
+    assert {p.name: p.read_bytes() for p in (sweep / "0" / ".hydra").iterdir()} == record
+    assert not (sweep / "multirun.yaml").exists()
+    (tmp_path / "afile").write_text("")
+    line = _one_line(insim("-m", *TINY, "seed=1,2", f"hydra.sweep.dir={tmp_path / 'afile'}"))
+    assert line == f"insim: error: `hydra.sweep.dir`: {tmp_path / 'afile'} is a file, not a directory"
+
+
+@pytest.mark.e2e
 @pytest.mark.parametrize("sweep", [False, True])
 def test_an_unreachable_dask_scheduler_is_one_line_quick_and_writes_nothing(tmp_path, sweep):
     """The scheduler is asked before Hydra makes the run (or sweep) directory."""
@@ -343,6 +361,11 @@ def test_an_unreachable_dask_scheduler_is_one_line_quick_and_writes_nothing(tmp_
     ("smoother_outages.py", ["seeds=-1"], "insim: error: `seeds`: must be at least 1, got -1"),
     ("smoother_outages.py", ["lengths=500", "trajectory.duration_s=600"],
      "insim: error: `lengths`: the flight has no room for outages"),
+    ("bundle_timing.py", ["repeats=x"], "bundle_timing: error: `repeats`: must be an integer, got 'x'"),
+    ("bundle_timing.py", ["repeats=-5"], "bundle_timing: error: `repeats`: must lie in [1, 1000], got -5"),
+    ("bundle_timing.py", ["seedz=1"], "bundle_timing: error: `seedz=1`: expected key=value with a key of"),
+    ("smoother.py", ["smoother=false"], "insim: error: `smoother`: the study compares the smoothed pass"),
+    ("georeferencing.py", ["target_model=m99"], "insim: error: `target_model`: 'm99' is not among `models`"),
 ])
 def test_the_studies_refuse_bad_arguments_in_one_line(script, args, message):
     r = subprocess.run([sys.executable, str(ROOT / "studies" / script), *args], capture_output=True,
@@ -373,3 +396,70 @@ def test_the_python_api_refuses_what_the_kernel_cannot_run():
         _measurements(gnss=None)
     with pytest.raises(TypeError, match=r"^`dv` must be an array of numbers, got str$"):
         _measurements(dv="abc")
+
+
+# --- the Python front door -------------------------------------------------------------------
+TINY_KEYS = {"seeds": 1, "trajectory": {"duration_s": 150, "lead_in_s": 10}, "imu.rate_hz": 100,
+             "metrics.skip_s": 30, "progress": False, "figures": False, "models": ["m6"], "compare": []}
+
+
+@pytest.mark.parametrize("keys, message", [
+    ({"gnss.lever_arm_m.0": 1.0}, r"^`gnss.lever_arm_m`: must be a list, got a mapping \{'0': 1.0\}$"),
+    ({"models": {"m6": 1}}, r"^`models`: must be a list, got a mapping"),
+    ({"metrics": 5}, r"^`metrics`: must be a mapping of keys, got 5$"),
+    ({"imu": 3}, r"^`imu`: must be the name of an option of the group imu \(ideal, tactical, navigation, "
+                 r"mems\) or a mapping of its keys, got 3$"),
+    ({"model": {"m77": [["nope", "constant"]]}}, r"^`model.m77`: model 'm77': unknown block quantity `nope`"),
+])
+def test_python_keys_of_the_wrong_shape_name_the_key(keys, message):
+    """OmegaConf's merge names no key for these (`config`: Cannot merge DictConfig with
+    ListConfig); a model of the library that no run uses is checked too."""
+    import insim
+
+    with pytest.raises(ConfigError, match=message):
+        insim.study(keys=keys)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("imu=3", "`imu`: must be the name of an option of the group imu (a file of conf/imu/), got 3"),
+    ("+model.m77=[[gyro_bias,nope]]", "`model.m77`: model 'm77': unknown process `nope`"),
+])
+def test_the_command_names_the_key_of_a_group_or_an_unused_model(override, message):
+    with pytest.raises(ConfigError) as e:
+        cli.compose_spec([override])
+    assert str(e.value).startswith(message)
+
+
+def test_the_front_doors_arguments_are_checked(tmp_path):
+    import insim
+    from insim.experiments import compose
+    from insim.experiments.results import RunSeries
+
+    with pytest.raises(TypeError, match=r"^`spec` must be a StudySpec \(insim.study\(...\)\), got dict$"):
+        insim.run_study({"seeds": 1})
+    with pytest.raises(TypeError, match=r"^`keys` must be a mapping of keys to values, got 'seeds=1'$"):
+        insim.study(keys="seeds=1")
+    with pytest.raises(TypeError, match=r"^`config_dir` must be a directory or a list of them, got 5$"):
+        insim.study(config_dir=5)
+    with pytest.raises(TypeError, match=r"^`spec` must be a StudySpec"):
+        compose.derive(5, {})
+    spec = insim.study(keys=TINY_KEYS)
+    with pytest.raises(TypeError, match=r"^`out_dir` must be a path or None, got 5$"):
+        insim.run_study(spec, out_dir=5)
+    (tmp_path / "figures").write_text("")  # in the way of the figures: refused before any run
+    with pytest.raises(rundir.RunDirError, match=r"^`figures`: .* is a file, not a directory$"):
+        insim.run_study(spec, out_dir=tmp_path, figures=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figures"]
+    res = insim.run_study(spec)
+    with pytest.raises(ValueError, match=r"^no result for model 'm12', run 0; models m6, runs 0-0$"):
+        res.series("m12")
+    with pytest.raises(TypeError, match=r"^`run` must be an integer, got '0'$"):
+        res.series("m6", run="0")
+    (tmp_path / "bad.npz").write_bytes(b"xx")
+    np.save(tmp_path / "a.npy", np.zeros(3))
+    np.savez(tmp_path / "foreign.npz", x=np.zeros(2))
+    for name in ("bad.npz", "a.npy", "foreign.npz"):
+        with pytest.raises(ValueError, match=rf"^{tmp_path / name}: not a series saved by RunSeries.save"):
+            RunSeries.load(tmp_path / name)
+    res.series("m6").save(tmp_path / "ok.npz")
+    assert np.array_equal(RunSeries.load(tmp_path / "ok.npz").t_s, res.series("m6").t_s)

@@ -203,7 +203,7 @@ def _compose(overrides: list[str], multirun: bool = False):
                 if not (isinstance(entry, str) and entry.startswith("file://")):
                     config.fail("hydra.searchpath",
                                 f"entries must be directories (file://DIR), got {entry!r}")
-        if o.key_or_group in INSIM_GROUPS and isinstance(o.value(), str) and not o.is_sweep_override():
+        if o.key_or_group in INSIM_GROUPS and not (o.is_sweep_override() or o.is_delete()):
             _check_option(o.key_or_group, o.value())
     _experiment_files(list(overrides))
     try:
@@ -223,10 +223,10 @@ def _compose(overrides: list[str], multirun: bool = False):
     return cfg
 
 
-def _check_option(group: str, option: str) -> None:
+def _check_option(group: str, option) -> None:
     from .config import fail
 
-    if not OPTION_NAME.match(option):
+    if not (isinstance(option, str) and OPTION_NAME.match(option)):
         fail(group, f"must be the name of an option of the group {group} (a file of conf/{group}/), "
                     f"got {option!r}")
 
@@ -521,7 +521,7 @@ def prevalidate(argv: list[str]):
 def _prevalidated(argv: list[str]):
     """:func:`prevalidate`, and the run directory of a single run when it is known before
     Hydra makes it (:func:`_run_dir`), else None."""
-    from . import config
+    from . import config, montecarlo, rundir
 
     args = parser().parse_args(argv)
     if args.help or args.hydra_help or args.cfg or args.info or args.version:
@@ -551,11 +551,18 @@ def _prevalidated(argv: list[str]):
             hydra_part = [s for s, o in zip(overrides, parsed, strict=True) if o.is_hydra_override()]
             task_part = [s for s, o in zip(overrides, parsed, strict=True) if not o.is_hydra_override()]
             jobs, swept = sweep_jobs(master, task_part)
+            sweep_dir = _run_dir(master, "sweep")
+            if sweep_dir is not None:
+                rundir.check_run_dir(sweep_dir, figures=False, key="hydra.sweep.dir")
             specs = []
             for i, job in enumerate(jobs):
                 try:
-                    specs.append(spec_of(_compose(hydra_part + list(job))))
-                except config.ConfigError as e:
+                    cfg = _compose([*hydra_part, *job, f"hydra.job.num={i}"], multirun=True)
+                    specs.append(spec_of(cfg))
+                    if sweep_dir is not None:  # the job's directory, as Hydra will name it
+                        montecarlo.check_out_dir(sweep_dir / str(cfg.hydra.sweep.subdir), specs[-1],
+                                                 run_dir=True)
+                except (config.ConfigError, rundir.RunDirError) as e:
                     varied = [o for o in job if o.partition("=")[0].lstrip("+~") in swept]
                     raise config.ConfigError(f"sweep job {i + 1} of {len(jobs)} ({' '.join(varied)}): {e}"
                                              ) from None
@@ -575,22 +582,22 @@ def _schedulers_answer(specs) -> None:
         connect(address).close()
 
 
-def _run_dir(cfg) -> Path | None:
-    """The run directory of a composed single run when it is known before Hydra makes it
-    (not one named by the time, ``${now:...}``, which Hydra creates new), resolved as Hydra
-    will."""
+def _run_dir(cfg, mode: str = "run") -> Path | None:
+    """The run directory of a composed single run (``mode`` "sweep": the sweep directory of a
+    multirun) when it is known before Hydra makes it (not one named by the time,
+    ``${now:...}``, which Hydra creates new), resolved as Hydra will."""
     from omegaconf import OmegaConf
 
     from .config import describe, fail
 
-    node = OmegaConf.to_container(cfg.hydra.run, resolve=False)
+    node = OmegaConf.to_container(cfg.hydra[mode], resolve=False)
     raw = str(node.get("dir")) if isinstance(node, dict) else ""
     if "${now:" in raw:
         return None
     try:
-        return Path(str(cfg.hydra.run.dir))
+        return Path(str(cfg.hydra[mode].dir))
     except Exception as e:
-        fail("hydra.run.dir", describe(e))
+        fail(f"hydra.{mode}.dir", describe(e))
 
 
 def launch(task: Callable, argv: list[str] | None = None, prog: str = "insim") -> None:
@@ -643,17 +650,38 @@ def study_options(prog: str, parse: Callable, argv: list[str]):
         sys.exit(2)
 
 
+def numeric_options(prog: str, keys: dict, argv: list[str]) -> dict:
+    """A script's ``key=value`` arguments, each a key of ``keys`` (name: (type, smallest,
+    largest, default)), by :func:`study_options`: a bad one is one line and exit 2."""
+    def parse(argv: list[str]) -> dict:
+        out = {k: v[3] for k, v in keys.items()}
+        for a in argv:
+            key, sep, value = a.partition("=")
+            if not sep or key not in keys:
+                raise ValueError(f"`{a}`: expected key=value with a key of {', '.join(keys)}")
+            kind, lo, hi, _ = keys[key]
+            try:
+                v = kind(value)
+            except ValueError:
+                raise ValueError(f"`{key}`: must be {'an integer' if kind is int else 'a number'}, "
+                                 f"got {value!r}") from None
+            if not lo <= v <= hi:
+                raise ValueError(f"`{key}`: must lie in [{lo:g}, {hi:g}], got {value}")
+            out[key] = v
+        return out
+
+    return study_options(prog, parse, argv)
+
+
 def launch_study(task: Callable, argv: list[str], prog: str, defaults: dict | None = None) -> None:
     """:func:`launch` for a study script: into ``outputs/<prog>/<time>`` unless
     ``hydra.run.dir`` is given, with the study's ``defaults`` (key: value) for keys not
     given."""
-    argv = list(argv)
-    for key, value in (defaults or {}).items():
-        if not any(a.lstrip("+").startswith(f"{key}=") for a in argv):
-            argv.append(f"{key}={value}")
+    extra = [f"{key}={value}" for key, value in (defaults or {}).items()
+             if not any(a.lstrip("+").startswith(f"{key}=") for a in argv)]
     if not any(a.startswith("hydra.run.dir=") for a in argv):
-        argv.append(f"hydra.run.dir=outputs/{prog}/${{now:%Y-%m-%d_%H-%M-%S}}")
-    launch(task, argv, prog=prog)
+        extra.append(f"hydra.run.dir=outputs/{prog}/${{now:%Y-%m-%d_%H-%M-%S}}")
+    launch(task, extra + list(argv), prog=prog)  # first: a flag such as --cfg may end argv
 
 
 def _experiment(spec, cfg, out_dir: Path):

@@ -18,6 +18,7 @@ their YAML files by both.
 from __future__ import annotations
 
 import copy
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -80,7 +81,11 @@ def _merge(tree: dict, values: Mapping) -> None:
 def _dirs(config_dir) -> list[Path]:
     if config_dir is None:
         return []
-    return [Path(d) for d in (config_dir if isinstance(config_dir, list | tuple) else [config_dir])]
+    dirs = config_dir if isinstance(config_dir, list | tuple) else [config_dir]
+    for d in dirs:
+        if not isinstance(d, str | os.PathLike):
+            raise TypeError(f"`config_dir` must be a directory or a list of them, got {config_dir!r}")
+    return [Path(d) for d in dirs]
 
 
 def experiment_file(name: str, config_dir=None) -> Path:
@@ -179,6 +184,9 @@ def compose(keys: Mapping[str, Any] | None = None, experiment: str | None = None
         if key in GROUPS and isinstance(value, str):
             choices[key] = value
             given_choices.append(key)
+        elif key in GROUPS and not isinstance(value, Mapping):
+            fail(key, f"must be the name of an option of the group {key} ({', '.join(GROUPS[key])}) or a "
+                      f"mapping of its keys, got {value!r}")
         else:
             values[key] = value
     tree: dict = {}
@@ -221,6 +229,8 @@ def study(experiment: str | None = None, config_dir: str | Path | None = None,
     command's one line naming the key."""
     from .config import validate
 
+    if keys is not None and not isinstance(keys, Mapping):
+        raise TypeError(f"`keys` must be a mapping of keys to values, got {keys!r}")
     tree, given = compose({**dict(keys or {}), **kw}, experiment, config_dir)
     return validate(tree, given)
 
@@ -229,7 +239,12 @@ def derive(spec, keys: Mapping[str, Any] | None = None, **kw: Any):
     """A new validated study: the configuration ``spec`` was built from with ``keys`` set (the
     command's keys as Python values, as :func:`study` takes them; given, like its own)."""
     from .config import validate
+    from .study import StudySpec
 
+    if not isinstance(spec, StudySpec):
+        raise TypeError(f"`spec` must be a StudySpec (insim.study(...)), got {type(spec).__name__}")
+    if keys is not None and not isinstance(keys, Mapping):
+        raise TypeError(f"`keys` must be a mapping of keys to values, got {keys!r}")
     if not spec.tree:
         raise ValueError("`spec` was not built from a configuration (insim.study or the command)")
     values = {**dict(keys or {}), **kw}

@@ -17,11 +17,11 @@ import functools
 import importlib.util
 import os
 import typing
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 from ..simulation.file_trajectory import resolve_path
@@ -139,7 +139,9 @@ def typed(cfg: Any) -> DictConfig:
     try:
         if isinstance(cfg, DictConfig):
             cfg = OmegaConf.to_container(cfg, resolve=False)
-        merged = OmegaConf.merge(_schema(), {k: v for k, v in cfg.items() if k != "hydra"})
+        tree = {k: v for k, v in cfg.items() if k != "hydra"}
+        _check_shape(_schema(), tree)
+        merged = OmegaConf.merge(_schema(), tree)
     except ConfigKeyError as e:
         raise ConfigError(unknown_key(str(e.full_key))) from None
     except OmegaConfBaseException as e:
@@ -153,6 +155,22 @@ def typed(cfg: Any) -> DictConfig:
             message = f"`{_failing_interpolation(merged) or 'config'}`: {message}"
         raise ConfigError(message) from None
     return typing.cast(DictConfig, merged)
+
+
+def _check_shape(schema: DictConfig, tree: Mapping, prefix: str = "") -> None:
+    """A mapping where the schema has a list, or anything else where it has a mapping, is a
+    ConfigError naming the key (OmegaConf's merge would name none); interpolations pass."""
+    for k, v in tree.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if k not in schema or (isinstance(v, str) and v.startswith("${")) or v is None:
+            continue
+        node = schema._get_node(k)
+        if isinstance(node, ListConfig) and isinstance(v, Mapping):
+            fail(key, f"must be a list, got a mapping {plain(v)!r}")
+        if isinstance(node, DictConfig):
+            if not isinstance(v, Mapping):
+                fail(key, f"must be a mapping of keys, got {v!r}")
+            _check_shape(node, v, key)
 
 
 def unknown_key(key: str) -> str:

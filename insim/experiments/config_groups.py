@@ -386,15 +386,18 @@ def filter_models(names, library: dict, tuning: ImuSpec, nav_sd: tuple, lever_ar
     """Check ``models`` against the library ``model`` and build each FilterModel."""
     check(len(names) >= 1, "models", "must name at least one model")
     check(len(set(names)) == len(names), "models", "lists a model twice")
-    models = {}
     for name in names:
         check(name in library, "models", f"unknown model {name!r}; defined: {', '.join(library)}")
+    models = {}
+    for name in library:  # every model of the library is checked, run or not
         try:
-            models[name] = error_state.build_model(
-                name, [tuple(b) for b in library[name]], tuning, nav_sd, lever_arm_sd)
+            model = error_state.build_model(name, [tuple(b) for b in library[name]], tuning, nav_sd,
+                                            lever_arm_sd)
         except (TypeError, ValueError) as e:
             fail(f"model.{name}", str(e))
-    return models
+        if name in names:
+            models[name] = model
+    return {name: models[name] for name in names}
 
 
 def comparisons(compare, models: dict, library: dict) -> list:

@@ -198,12 +198,17 @@ def run_study(spec: StudySpec, out_dir: str | Path | None = None, note: Note | N
     """
     from . import tabulate
 
+    if not isinstance(spec, StudySpec):
+        raise TypeError(f"`spec` must be a StudySpec (insim.study(...)), got {type(spec).__name__}")
+    if out_dir is not None and not isinstance(out_dir, str | os.PathLike):
+        raise TypeError(f"`out_dir` must be a path or None, got {out_dir!r}")
     if out_dir is None:
         results = {(name, run): res for run, result in compute(spec, missing(spec, {}))
                    for name, res in result.items()}
         return tabulate.study_result(spec, _in_order(spec, results))
     out_dir = Path(out_dir)
-    check_results(spec, out_dir)  # refuse before writing anything, the lock file included
+    rundir.check_run_dir(out_dir, figures and spec.kind != "export")  # refuse before writing anything,
+    check_results(spec, out_dir)                                       # the lock file included
     with rundir.RunDirLock(out_dir):
         results = execute(spec, out_dir, note)  # checks again, now under the lock
         result = tabulate.study_result(spec, results, out_dir)
@@ -220,7 +225,7 @@ def run_study(spec: StudySpec, out_dir: str | Path | None = None, note: Note | N
 
 
 # --- the run directory around a study -------------------------------------------------------
-def _check(out_dir: Path, spec, run_dir: bool = False) -> None:
+def check_out_dir(out_dir: Path, spec, run_dir: bool = False) -> None:
     """Check the stored results of ``out_dir`` (an export stores none) and, with ``run_dir``,
     the directory itself first (:func:`insim.experiments.rundir.check_run_dir`)."""
     if run_dir:
@@ -232,15 +237,15 @@ def _check(out_dir: Path, spec, run_dir: bool = False) -> None:
 def claim_run_dir(out_dir: Path, spec) -> None:
     """Before Hydra writes anything: check, lock (until the process ends) and check the
     stored results of the run directory ``out_dir``."""
-    _check(out_dir, spec, run_dir=True)  # refuse before writing anything, the lock file included
+    check_out_dir(out_dir, spec, run_dir=True)  # refuse before writing anything, the lock file included
     rundir.RunDirLock(out_dir).acquire()
-    _check(out_dir, spec)  # again under the lock: nobody else writes from now on
+    check_out_dir(out_dir, spec)  # again under the lock: nobody else writes from now on
 
 
 @contextlib.contextmanager
 def guard_run_dir(out_dir: Path, spec) -> Iterator[None]:
     """Around a task: check the run directory, hold its lock, refuse foreign results."""
-    _check(out_dir, spec, run_dir=True)
+    check_out_dir(out_dir, spec, run_dir=True)
     with rundir.RunDirLock(out_dir):
-        _check(out_dir, spec)
+        check_out_dir(out_dir, spec)
         yield

@@ -13,6 +13,7 @@ writes to a ``.npz`` file (:meth:`RunSeries.load`), and the layout of a study's 
 from __future__ import annotations
 
 import dataclasses
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -164,9 +165,16 @@ class RunSeries:
 
     @classmethod
     def load(cls, path: str | Path) -> RunSeries:
-        """The series saved at ``path`` by :meth:`save`."""
-        with np.load(path, allow_pickle=False) as z:
-            return cls.from_arrays({k: z[k] for k in z.files})
+        """The series saved at ``path`` by :meth:`save` (a ValueError naming the file for
+        anything else)."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return cls.from_arrays({k: z[k] for k in z.files})
+        except FileNotFoundError:
+            raise
+        except (OSError, ValueError, TypeError, KeyError, AttributeError, zipfile.BadZipFile) as e:
+            raise ValueError(f"{path}: not a series saved by RunSeries.save ({type(e).__name__}: "
+                             f"{' '.join(str(e).split())[:200]})") from None
 
 
 @dataclass
@@ -237,12 +245,14 @@ class StudyResult:
 
     def series(self, model: str, run: int = 0, pass_: str = "forward") -> RunSeries:
         """The :class:`RunSeries` of one pass of one (model, run)."""
+        if not isinstance(run, int | np.integer) or isinstance(run, bool):
+            raise TypeError(f"`run` must be an integer, got {run!r}")
         if (model, run) not in self.results:
-            raise KeyError(f"no result for model {model!r}, run {run}; models "
-                           f"{', '.join(self.spec.models)}, runs 0-{self.spec.seeds - 1}")
+            raise ValueError(f"no result for model {model!r}, run {run}; models "
+                             f"{', '.join(self.spec.models)}, runs 0-{self.spec.seeds - 1}")
         passes = self.results[(model, run)].passes()
         if pass_ not in passes:
-            raise KeyError(f"`pass_` must be one of {', '.join(passes)}, got {pass_!r}")
+            raise ValueError(f"`pass_` must be one of {', '.join(passes)}, got {pass_!r}")
         return passes[pass_].series
 
 

@@ -32,29 +32,30 @@ class RunDirError(ValueError):
     """A run directory that cannot take this study's results (one line, naming the key)."""
 
 
-def _key(path: Path) -> str:
-    return f"`hydra.run.dir`: {path}"
+def _key(path: Path, key: str = "hydra.run.dir") -> str:
+    return f"`{key}`: {path}"
 
 
-def check_run_dir(out_dir: Path, figures: bool = True) -> None:
+def check_run_dir(out_dir: Path, figures: bool = True, key: str = "hydra.run.dir") -> None:
     """Check, writing nothing, that ``out_dir`` (which need not exist yet) can take a study's
-    results: a :class:`RunDirError` when it or a parent of it is a file, it (or, before it
-    exists, its nearest existing parent) is not writable, or ``runs``, ``figures`` (with
-    ``figures``: it will be written) or a table is in the way."""
+    results: a :class:`RunDirError` naming ``key`` when it or a parent of it is a file, it
+    (or, before it exists, its nearest existing parent) is not writable, or ``runs``,
+    ``figures`` (with ``figures``: it will be written) or a table is in the way."""
     out_dir = Path(out_dir)
+
     if out_dir.exists() and not out_dir.is_dir():
-        raise RunDirError(f"{_key(out_dir)} is a file, not a directory")
+        raise RunDirError(f"{_key(out_dir, key)} is a file, not a directory")
     if not out_dir.exists():
         parent = out_dir.parent
         while not parent.exists():
             parent = parent.parent
         if not parent.is_dir():
-            raise RunDirError(f"{_key(out_dir)} cannot be created: {parent} is a file")
+            raise RunDirError(f"{_key(out_dir, key)} cannot be created: {parent} is a file")
         if not os.access(parent, os.W_OK | os.X_OK):
-            raise RunDirError(f"{_key(out_dir)} cannot be created: {parent} is not writable")
+            raise RunDirError(f"{_key(out_dir, key)} cannot be created: {parent} is not writable")
         return
     if not os.access(out_dir, os.W_OK | os.X_OK):
-        raise RunDirError(f"{_key(out_dir)} is not writable")
+        raise RunDirError(f"{_key(out_dir, key)} is not writable")
     for name in ["runs"] + (["figures"] if figures else []):
         p = out_dir / name
         if p.is_symlink() and not p.exists():  # dangling, or a loop
@@ -67,9 +68,9 @@ def check_run_dir(out_dir: Path, figures: bool = True) -> None:
     for name in TABLE_NAMES:
         p = out_dir / name
         if p.is_dir():
-            raise RunDirError(f"{_key(out_dir)}: {name} is a directory, not a table")
+            raise RunDirError(f"{_key(out_dir, key)}: {name} is a directory, not a table")
         if p.exists() and not os.access(p, os.W_OK):
-            raise RunDirError(f"{_key(out_dir)}: {name} is read-only (the study would replace it); "
+            raise RunDirError(f"{_key(out_dir, key)}: {name} is read-only (the study would replace it); "
                               "make it writable or choose another run directory")
 
 
