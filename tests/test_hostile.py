@@ -463,3 +463,10 @@ def test_the_front_doors_arguments_are_checked(tmp_path):
             RunSeries.load(tmp_path / name)
     res.series("m6").save(tmp_path / "ok.npz")
     assert np.array_equal(RunSeries.load(tmp_path / "ok.npz").t_s, res.series("m6").t_s)
+    arrays = res.series("m6").arrays()
+    np.savez(tmp_path / "cut.npz", **{**arrays, "t_s": arrays["t_s"][:3]})
+    np.savez(tmp_path / "text.npz", **{**arrays, "t_s": arrays["t_s"].astype(str)})
+    with pytest.raises(ValueError, match=r"\(ValueError: `nees_nav` has \d+ records, `t_s` 3\)$"):
+        RunSeries.load(tmp_path / "cut.npz")
+    with pytest.raises(ValueError, match=r"\(ValueError: `t_s` holds <U\d+ values, not numbers\)$"):
+        RunSeries.load(tmp_path / "text.npz")

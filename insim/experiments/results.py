@@ -169,7 +169,17 @@ class RunSeries:
         anything else)."""
         try:
             with np.load(path, allow_pickle=False) as z:
-                return cls.from_arrays({k: z[k] for k in z.files})
+                arrays = {k: z[k] for k in z.files}
+            series = cls.from_arrays(arrays)
+            for name, a in arrays.items():
+                if not (np.issubdtype(a.dtype, np.number) or a.dtype == bool):
+                    raise ValueError(f"`{name}` holds {a.dtype} values, not numbers")
+            for name, of in (("nees_nav", "t_s"), ("nis_epoch", "t_s"), ("epoch_err", "t_s"),
+                             ("epoch_sd", "t_s"), ("nis", "gnss_t_s")):
+                if len(getattr(series, name)) != len(getattr(series, of)):
+                    raise ValueError(f"`{name}` has {len(getattr(series, name))} records, "
+                                     f"`{of}` {len(getattr(series, of))}")
+            return series
         except FileNotFoundError:
             raise
         except (OSError, ValueError, TypeError, KeyError, AttributeError, zipfile.BadZipFile) as e:
