@@ -345,6 +345,16 @@ def markdown(default: pd.DataFrame, heights: pd.DataFrame, asprs: pd.DataFrame, 
     return "\n".join(lines)
 
 
+def target_model_of(models, target_model: str | None) -> str:
+    """The model the inverse question is asked of: ``target_model`` (a ValueError naming the
+    key when it is not run), by default m12, else the last model run."""
+    if target_model is None:
+        return "m12" if "m12" in models else list(models)[-1]
+    if target_model not in models:
+        raise ValueError(f"`target_model`: {target_model!r} is not among `models` ({', '.join(models)})")
+    return target_model
+
+
 def run(base, out_dir: Path, command: list[str], heights=DEFAULT_HEIGHTS, target_cm: float = 15.0,
         target_model: str | None = None, target_pass: str = "smoothed", say=print) -> dict:
     """Every point, table, figure and the report into ``out_dir``; returns the tables."""
@@ -355,10 +365,7 @@ def run(base, out_dir: Path, command: list[str], heights=DEFAULT_HEIGHTS, target
         raise ValueError("`camera.boresight_error_deg`: the study scales the drawn boresight "
                          "residual (camera.boresight_sd_deg); a fixed boresight error has no sd to "
                          "scale: leave it out")
-    if target_model is None:  # m12, else the last model run
-        target_model = "m12" if "m12" in base.models else list(base.models)[-1]
-    elif target_model not in base.models:
-        raise ValueError(f"`target_model`: {target_model!r} is not among `models` ({', '.join(base.models)})")
+    target_model = target_model_of(base.models, target_model)
     done = {label: run_point(base, label, keys, out_dir, command, say)
             for label, keys in points(base, heights).items()}
     default = default_table(done["default"]["runs"])
@@ -445,9 +452,8 @@ def main(argv=None):
     overrides = [a for a in argv if not a.startswith(("hydra.", "-"))]
     full = options.pop("full", False)
     spec = cli.prevalidate(argv) if "target_model" in options else None  # before Hydra makes the
-    if spec is not None and options["target_model"] not in spec.models:       # run directory
-        cli.error(f"`target_model`: {options['target_model']!r} is not among `models` "
-                  f"({', '.join(spec.models)})")
+    if spec is not None:                                                      # run directory
+        cli.study_options("insim", lambda _: target_model_of(spec.models, options["target_model"]), [])
 
     def task(spec, cfg, out_dir: Path) -> None:
         try:

@@ -142,9 +142,9 @@ def typed(cfg: Any) -> DictConfig:
         tree = {k: v for k, v in cfg.items() if k != "hydra"}
         _check_shape(_schema(), tree)
         merged = OmegaConf.merge(_schema(), tree)
-    except ConfigKeyError as e:
-        raise ConfigError(unknown_key(str(e.full_key))) from None
     except OmegaConfBaseException as e:
+        if isinstance(e, ConfigKeyError) and e.full_key:
+            raise ConfigError(unknown_key(str(e.full_key))) from None
         message = describe(e)
         raise ConfigError(message if message.startswith("`") else f"`config`: {message}") from None
     try:

@@ -388,16 +388,14 @@ def filter_models(names, library: dict, tuning: ImuSpec, nav_sd: tuple, lever_ar
     check(len(set(names)) == len(names), "models", "lists a model twice")
     for name in names:
         check(name in library, "models", f"unknown model {name!r}; defined: {', '.join(library)}")
-    models = {}
-    for name in library:  # every model of the library is checked, run or not
+    built = {}
+    for name, blocks in library.items():  # every model of the library is checked, run or not
         try:
-            model = error_state.build_model(name, [tuple(b) for b in library[name]], tuning, nav_sd,
-                                            lever_arm_sd)
+            built[name] = error_state.build_model(name, [tuple(b) for b in blocks], tuning, nav_sd,
+                                                  lever_arm_sd)
         except (TypeError, ValueError) as e:
             fail(f"model.{name}", str(e))
-        if name in names:
-            models[name] = model
-    return {name: models[name] for name in names}
+    return {name: built[name] for name in names}
 
 
 def comparisons(compare, models: dict, library: dict) -> list:

@@ -42,7 +42,6 @@ def check_run_dir(out_dir: Path, figures: bool = True, key: str = "hydra.run.dir
     (or, before it exists, its nearest existing parent) is not writable, or ``runs``,
     ``figures`` (with ``figures``: it will be written) or a table is in the way."""
     out_dir = Path(out_dir)
-
     if out_dir.exists() and not out_dir.is_dir():
         raise RunDirError(f"{_key(out_dir, key)} is a file, not a directory")
     if not out_dir.exists():
